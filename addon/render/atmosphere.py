@@ -1,0 +1,321 @@
+"""Fog functions and the layered atmosphere (issue 3).
+
+Everything is measured along camera rays ``X(s) = origin + s * dir`` (``dir`` unit, ``origin`` the
+eye), ``s`` the distance from the eye in world units.  The atmosphere is described by two functions
+of ``s`` (see ``docs/lighting.md``):
+
+* ``f(s)``  -- transmittance of the atmosphere from the eye to ``s`` (fog x layers);
+* ``g(s)``  -- radiance scattered in by the atmosphere per unit length at ``s``, already attenuated
+  by the atmosphere between ``s`` and the eye.
+
+The renderer composites ``L = Int f T_cloud j ds + Int g T_cloud ds + f(D) T_cloud(D) background``
+from elementary intervals of constant cloud extinction ``sigma`` and source ``j`` with
+:meth:`Atmosphere.interval`:  ``contribution = T_before * (j * I1 + I2)``.
+
+Fog (``d`` = distance from the eye)::
+
+    linear: f = clamp((end - d) / (end - start), 0, 1)     start == end: f = 1 for d < start, else 0
+    exp:    f = exp(-density * d)
+    exp2:   f = exp(-(density * d)**2)
+    in-scatter g_fog = -f'(d) * fog_color   (a Dirac step of fog_color at d = start when start == end)
+
+Layers: ``[{altitude, color, attenuation}, ...]`` with non-decreasing world-z altitudes; between
+neighbours colour ``c(z)`` and attenuation ``a(z)`` (per world unit) vary linearly with altitude,
+equal altitudes make a sharp step, outside the list there is no atmosphere.  Along a ray
+``T_layers(s) = exp(-Int_0^s a(z(u)) du)`` and the in-scatter is ``c(z) a(z) T_layers``.  Fog and
+layers together: transmittances multiply, the in-scatter of each is attenuated by the other.
+
+The layer optical depth is computed exactly (piecewise trapezoids between altitude crossings, valid
+for every ray direction including horizontal ones).  ``interval`` is exact in closed form when there
+are no layers and the fog is ``exp`` (or absent); otherwise it is Gauss-Legendre quadrature on the
+pieces between which every factor is smooth (altitude crossings, fog start/end), with the order
+chosen from the exponent variation on each piece, and the range cut where the total optical depth
+from ``s0`` exceeds 40 (the tail is below e^-40 of the start); the relative error is below 1e-9.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+__all__ = ["Atmosphere"]
+
+_E_CLIP = 40.0          # optical depth (from s0) beyond which an interval's integrand is dropped
+_FAR = 1e13             # stands for "infinity" in interval ends
+_GL = {n: np.polynomial.legendre.leggauss(n) for n in (8, 16, 32)}
+
+
+def _expint(k, length):
+    """Int_0^length exp(-k u) du for k >= 0 (length may be inf)."""
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        x = k * length
+        small = x < 1e-8
+        big = -np.expm1(-np.where(small, 1.0, x)) / np.where(small, 1.0, k)
+        out = np.where(small, length * (1.0 - 0.5 * np.where(small, x, 0.0)), big)
+    return out
+
+
+class Atmosphere:
+    """Fog and layered atmosphere from the normalized ``scene["atmosphere"]`` (may be None)."""
+
+    def __init__(self, spec):
+        spec = spec or {}
+        fog = spec.get("fog")
+        layers = spec.get("layers")
+        self.fog = None
+        if fog is not None:
+            self.fog = {
+                "type": fog["type"],
+                "color": np.asarray(fog.get("color", [1.0, 1.0, 1.0]), dtype=np.float64).reshape(3),
+                "start": float(fog.get("start", 0.0)),
+                "end": float(fog.get("end", 100.0)),
+                "density": float(fog.get("density", 0.01)),
+            }
+            if self.fog["type"] in ("exp", "exp2") and self.fog["density"] <= 0.0:
+                self.fog = None           # f == 1 everywhere: no fog at all
+        self.alt = self.att = self.col = None
+        if layers:
+            alt = np.array([float(la["altitude"]) for la in layers], dtype=np.float64)
+            att = np.array([float(la["attenuation"]) for la in layers], dtype=np.float64)
+            col = np.array([la["color"] for la in layers], dtype=np.float64).reshape(-1, 3)
+            if len(alt) >= 2 and np.any(att > 0) and alt[-1] > alt[0]:
+                if np.any(np.diff(alt) < 0):
+                    raise ValueError("atmosphere layers must have non-decreasing altitudes")
+                self.alt, self.att, self.col = alt, att, col
+        self.has_layers = self.alt is not None
+        self.active = self.fog is not None or self.has_layers
+
+    # ------------------------------------------------------------------ fog
+    def _fog_f(self, s):
+        fog = self.fog
+        if fog is None:
+            return np.ones_like(s)
+        t, rho = fog["type"], fog["density"]
+        with np.errstate(over="ignore", invalid="ignore"):
+            if t == "exp":
+                return np.exp(-rho * s)
+            if t == "exp2":
+                return np.exp(-np.square(rho * s))
+        a, b = fog["start"], fog["end"]
+        if b > a:
+            return np.clip((b - s) / (b - a), 0.0, 1.0)
+        return np.where(s < a, 1.0, 0.0)
+
+    def _fog_rate(self, s, f):
+        """-f'(s) (without the Dirac part of a step fog)."""
+        fog = self.fog
+        if fog is None:
+            return np.zeros_like(s)
+        t, rho = fog["type"], fog["density"]
+        if t == "exp":
+            return rho * f
+        if t == "exp2":
+            return 2.0 * rho * rho * s * f
+        a, b = fog["start"], fog["end"]
+        if b > a:
+            return np.where((s > a) & (s < b), 1.0 / (b - a), 0.0)
+        return np.zeros_like(s)
+
+    def _fog_exponent(self, s):
+        """The part of -ln f that is used to cut intervals (0 for linear fog, a polynomial factor)."""
+        fog = self.fog
+        if fog is None or fog["type"] == "linear":
+            return np.zeros_like(s)
+        rho = fog["density"]
+        return rho * s if fog["type"] == "exp" else np.square(rho * s)
+
+    # --------------------------------------------------------------- layers
+    def _layer_ac(self, j, z):
+        """Attenuation (..,) and colour (..,3) at altitudes z inside layer interval j (-1/K-1 = none)."""
+        alt, att, col = self.alt, self.att, self.col
+        k = len(alt)
+        ok = (j >= 0) & (j < k - 1)
+        jj = np.clip(j, 0, k - 2)
+        z0, z1 = alt[jj], alt[jj + 1]
+        h = z1 - z0
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.clip(np.where(h > 0, (z - z0) / np.where(h > 0, h, 1.0), 0.0), 0.0, 1.0)
+        t = np.where(np.isfinite(t), t, 0.0)
+        a = np.where(ok, att[jj] + t * (att[jj + 1] - att[jj]), 0.0)
+        c = col[jj] + t[..., None] * (col[jj + 1] - col[jj])
+        c = np.where(ok[..., None], c, 0.0)
+        return a, c
+
+    def _layer_index(self, z):
+        j = np.searchsorted(self.alt, z, side="right") - 1
+        return np.where(np.isfinite(z), j, -1)
+
+    @staticmethod
+    def _z_at(oz, dz, s):
+        with np.errstate(invalid="ignore", over="ignore"):
+            return oz + np.where(dz != 0.0, s * dz, 0.0)
+
+    def _crossings(self, oz, dz):
+        """(n, K) distances at which the rays cross the layer altitudes (inf when horizontal)."""
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x = (self.alt[None, :] - oz[:, None]) / dz[:, None]
+        return np.where(np.isfinite(x), x, np.inf)
+
+    def _pieces(self, oz, dz, lo, hi, extra=None):
+        """Sorted piece ends (n, m+1) covering [lo, hi] split at the layer crossings (and extra)."""
+        cols = [lo[:, None]]
+        if self.has_layers:
+            cols.append(np.clip(self._crossings(oz, dz), lo[:, None], hi[:, None]))
+        if extra is not None:
+            cols.append(np.clip(extra, lo[:, None], hi[:, None]))
+        cols.append(hi[:, None])
+        return np.sort(np.concatenate(cols, axis=1), axis=1)
+
+    def _piece_layers(self, oz, dz, pa, pb):
+        """Per piece: attenuation and colour at both ends, optical depth of the piece."""
+        with np.errstate(invalid="ignore"):
+            mid = 0.5 * (pa + pb)
+            mid = np.where(np.isfinite(mid), mid, pa)
+        zoz, zdz = oz[:, None], dz[:, None]
+        j = self._layer_index(self._z_at(zoz, zdz, mid))
+        # a very long last piece: its midpoint altitude must still be inside (horizontal rays)
+        a_a, c_a = self._layer_ac(j, self._z_at(zoz, zdz, pa))
+        a_b, c_b = self._layer_ac(j, self._z_at(zoz, zdz, pb))
+        length = pb - pa
+        with np.errstate(invalid="ignore", over="ignore"):
+            mean = 0.5 * (a_a + a_b)
+            d = np.where(mean > 0, length * mean, 0.0)
+        return j, a_a, a_b, c_a, c_b, d
+
+    def _layer_tau(self, oz, dz, s):
+        if not self.has_layers:
+            return np.zeros_like(s)
+        z0 = np.zeros_like(s)
+        p = self._pieces(oz, dz, z0, s)
+        *_, d = self._piece_layers(oz, dz, p[:, :-1], p[:, 1:])
+        return d.sum(axis=1)
+
+    # ---------------------------------------------------------------- public
+    @staticmethod
+    def _prep(origins, dirs, *vals):
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        n = max(len(o), len(d), *(np.size(v) for v in vals))
+        o = np.broadcast_to(o, (n, 3))
+        d = np.broadcast_to(d, (n, 3))
+        vs = [np.broadcast_to(np.asarray(v, dtype=np.float64).reshape(-1), (n,)).copy() for v in vals]
+        return o, d, vs
+
+    def transmittance(self, origins, dirs, s):
+        """f(s): transmittance of fog x layers from the eye to distance s along each ray, (n,)."""
+        o, d, (s,) = self._prep(origins, dirs, s)
+        f = self._fog_f(s)
+        if self.has_layers:
+            f = f * np.exp(-self._layer_tau(o[:, 2].copy(), d[:, 2].copy(), s))
+        return f
+
+    def inscatter(self, origins, dirs, s0, s1):
+        """Atmosphere radiance added between s0 and s1 when nothing else is there, (n,3) (= I2, sigma=0)."""
+        n = len(np.asarray(origins).reshape(-1, 3))
+        return self.interval(origins, dirs, s0, s1, np.zeros(n))[1]
+
+    def interval(self, origins, dirs, s0, s1, sigma):
+        """(I1 (n,), I2 (n,3)) over [s0, s1] with constant cloud extinction sigma (n,) >= 0.
+
+        I1 = Int f(s) exp(-sigma (s - s0)) ds,  I2 = Int g(s) exp(-sigma (s - s0)) ds.
+        s1 may be inf (then I1 is inf where nothing attenuates; I2 stays finite).
+        """
+        o, d, (s0, s1, sigma) = self._prep(origins, dirs, s0, s1, sigma)
+        n = len(s0)
+        sigma = np.maximum(sigma, 0.0)
+        length = np.maximum(s1 - s0, 0.0)
+        if not self.active:
+            return _expint(sigma, length), np.zeros((n, 3))
+        fog = self.fog
+        if not self.has_layers and fog["type"] == "exp":
+            rho = fog["density"]
+            i1 = np.exp(-rho * s0) * _expint(rho + sigma, length)
+            return i1, (rho * i1)[:, None] * fog["color"][None, :]
+        return self._interval_quadrature(o, d, s0, np.maximum(s1, s0), sigma)
+
+    # ------------------------------------------------------------ quadrature
+    def _interval_quadrature(self, o, d, s0, s1, sigma):
+        n = len(s0)
+        oz, dz = o[:, 2].copy(), d[:, 2].copy()
+        s1e = np.minimum(s1, s0 + _FAR)
+        fog = self.fog
+        extra = None
+        if fog is not None and fog["type"] == "linear":
+            extra = np.broadcast_to(np.array([fog["start"], fog["end"]]), (n, 2))
+        p = self._pieces(oz, dz, s0, s1e, extra)
+        pa, pb = p[:, :-1], p[:, 1:]
+        if self.has_layers:
+            j, a_a, a_b, c_a, c_b, dp = self._piece_layers(oz, dz, pa, pb)
+            tau0 = self._layer_tau(oz, dz, s0)
+            tau_start = tau0[:, None] + np.cumsum(dp, axis=1) - dp
+        else:
+            j = a_a = a_b = dp = np.zeros_like(pa)
+            c_a = c_b = np.zeros(pa.shape + (3,))
+            tau_start = np.zeros_like(pa)
+        ef0 = self._fog_exponent(s0)
+        e_start = sigma[:, None] * (pa - s0[:, None]) + self._fog_exponent(pa) - ef0[:, None] \
+            + tau_start - tau_start[:, :1]
+        keep = (pb > pa) & (e_start < _E_CLIP)
+        r, k = np.nonzero(keep)
+        pa, pb = pa[r, k], pb[r, k]
+        a_a, a_b, c_a, c_b = a_a[r, k], a_b[r, k], c_a[r, k], c_b[r, k]
+        tau_s, e_s = tau_start[r, k], e_start[r, k]
+        sg = sigma[r]
+        plen = pb - pa
+
+        def a_lin(s):
+            with np.errstate(invalid="ignore", divide="ignore"):
+                t = np.where(plen > 0, (s - pa) / np.where(plen > 0, plen, 1.0), 0.0)
+            return a_a + t * (a_b - a_a), t
+
+        def exponent(s):  # optical depth from s0 at s inside the piece
+            al, _ = a_lin(s)
+            return e_s + sg * (s - pa) + self._fog_exponent(s) - self._fog_exponent(pa) \
+                + 0.5 * (s - pa) * (a_a + al)
+
+        e_end = exponent(pb)
+        cut = e_end > _E_CLIP
+        if np.any(cut):  # bisection for the point where the optical depth reaches _E_CLIP
+            lo, hi = pa[cut].copy(), pb[cut].copy()
+            sub = np.nonzero(cut)[0]
+            save = (pa, pb, a_a, a_b, e_s, sg, plen)
+            pa, pb, a_a, a_b, e_s, sg, plen = (x[sub] for x in save)
+            for _ in range(60):
+                mid = 0.5 * (lo + hi)
+                big = exponent(mid) > _E_CLIP
+                hi = np.where(big, mid, hi)
+                lo = np.where(big, lo, mid)
+            pa, pb, a_a, a_b, e_s, sg, plen = save
+            pb = pb.copy()
+            pb[sub] = hi
+            e_end = e_end.copy()
+            e_end[sub] = _E_CLIP
+        var = float(np.max(e_end - e_s)) if len(e_s) else 0.0
+        order = 8 if var <= 4.0 else (16 if var <= 16.0 else 32)
+        x, w = _GL[order]
+        half = 0.5 * (pb - pa)
+        sn = (0.5 * (pa + pb))[:, None] + half[:, None] * x[None, :]        # (m, order)
+        # layer quantities at the nodes (linear in s inside a piece; t uses the uncut piece length)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            t = np.where(plen[:, None] > 0, (sn - pa[:, None]) / np.where(plen > 0, plen, 1.0)[:, None], 0.0)
+        an = a_a[:, None] + t * (a_b - a_a)[:, None]
+        cn = c_a[:, None, :] + t[..., None] * (c_b - c_a)[:, None, :]
+        tau_n = tau_s[:, None] + 0.5 * (sn - pa[:, None]) * (a_a[:, None] + an)
+        ff = self._fog_f(sn)
+        rate = self._fog_rate(sn, ff)
+        att = np.exp(-tau_n - sg[:, None] * (sn - s0[r][:, None]))               # T_layers * cloud
+        w1 = ff * att
+        i1p = half * (w1 @ w)
+        src = (w1 * an)[..., None] * cn
+        if fog is not None:
+            src = src + (rate * att)[..., None] * fog["color"]
+        i2p = half[:, None] * np.einsum("mok,o->mk", src, w)
+        i1 = np.bincount(r, weights=i1p, minlength=n)
+        i2 = np.stack([np.bincount(r, weights=i2p[:, c], minlength=n) for c in range(3)], axis=1)
+        if fog is not None and fog["type"] == "linear" and not fog["end"] > fog["start"]:
+            a = fog["start"]
+            hit = (s0 <= a) & (a < s1)
+            if np.any(hit):
+                idx = np.nonzero(hit)[0]
+                tl = np.exp(-self._layer_tau(oz[idx], dz[idx], np.full(len(idx), a))) if self.has_layers else 1.0
+                i2[idx] += (tl * np.exp(-sigma[idx] * (a - s0[idx])))[:, None] * fog["color"]
+        return i1, i2
