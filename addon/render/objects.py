@@ -1,0 +1,283 @@
+"""Functional objects compiled from the scene description into arrays.
+
+An object's free form is, in its own frame (before ``matrix_world``),
+
+    F(X) = Q(X) + sum_i f_i * max(Q_i(X), 0)^3        inside where F <= 0
+
+with Q the base quadric (negative inside) and Q_i the perturbation quadrics (positive on their
+support).  Its extinction is sigma(X) = sigma0 * s(F(X)) * tau(X), s = 1 inside when the edge width
+w = 0 and clamp(-F/w, 0, 1) otherwise, tau = 1, t(X) or 1 - t(X) for the texture value t.
+"""
+
+import numpy as np
+
+from . import quadrics as qd
+from .errors import SceneError
+
+BIG = 1e30
+
+
+def primitive_coef(prim):
+    """Object-space coefficients (10,) of a primitive, and whether it is bounded."""
+    kind = prim["type"]
+    if kind == "ellipsoid":
+        return qd.ellipsoid_coef([0, 0, 0], prim["radii"], 1.0), True
+    if kind in ("cylinder", "cone", "paraboloid"):
+        a, b = (float(v) for v in prim["radii"])
+        coef = np.zeros(10)
+        coef[0], coef[1] = 1 / a ** 2, 1 / b ** 2
+        if kind == "cylinder":
+            coef[9] = -1.0
+        elif kind == "cone":
+            coef[2] = -1.0
+        else:
+            coef[8] = -1.0
+        return coef, False
+    if kind == "hyperboloid":
+        a, b, c = (float(v) for v in prim["radii"])
+        coef = np.zeros(10)
+        if int(prim["sheets"]) == 1:
+            coef[:3] = [1 / a ** 2, 1 / b ** 2, -1 / c ** 2]
+            coef[9] = -1.0
+        else:   # two sheets: inside the bowls around the z axis, beyond |z| = c
+            coef[:3] = [1 / a ** 2, 1 / b ** 2, -1 / c ** 2]
+            coef[9] = 1.0
+        return coef, False
+    if kind == "plane":
+        n = np.asarray(prim["normal"], dtype=np.float64)
+        coef = np.zeros(10)
+        coef[6:9] = n
+        coef[9] = -float(prim["offset"])
+        return coef, False
+    if kind == "general":
+        coef = qd.coefficients_from_dict(prim["coefficients"])
+        return coef, _positive_definite(coef)
+    raise SceneError("primitive.type", f"unknown primitive {kind!r}")
+
+
+def _positive_definite(coef):
+    A, _, _ = qd.matrix_parts(coef)
+    lam = np.linalg.eigvalsh(A)
+    return bool(lam.min() > 1e-12 * max(abs(lam).max(), 1e-300))
+
+
+def quadric_box(coef):
+    """Axis-aligned box of {Q <= 0} for a quadric with positive definite A (None when empty)."""
+    A, b, c = qd.matrix_parts(coef)
+    Ainv = np.linalg.inv(A)
+    x0 = -0.5 * Ainv @ b
+    k = c - 0.25 * b @ Ainv @ b
+    if k > 0:
+        return None
+    half = np.sqrt(np.maximum(-k * np.diag(Ainv), 0.0)) * (1 + 1e-9) + 1e-300
+    return x0 - half, x0 + half
+
+
+class Ramp:
+    """Colour as a piecewise-linear function of the texture value t."""
+
+    def __init__(self, stops):
+        self.t = np.array([float(s[0]) for s in stops])
+        self.rgb = np.array([[float(v) for v in s[1]] for s in stops])
+
+    def __call__(self, t):
+        t = np.asarray(t, dtype=np.float64)
+        return np.stack([np.interp(t, self.t, self.rgb[:, k]) for k in range(3)], axis=-1)
+
+    @property
+    def max(self):
+        return self.rgb.max(axis=0)
+
+
+def colour(value):
+    if isinstance(value, dict):
+        return Ramp(value["ramp"])
+    return np.asarray(value, dtype=np.float64)
+
+
+class CompiledObject:
+    def __init__(self, index, spec, base_dir=None, make_texture=None):
+        self.index = index
+        self.name = spec.get("name", f"object{index}")
+        path = f"objects[{index}]"
+        self.M = np.asarray(spec.get("matrix_world", np.eye(4)), dtype=np.float64)
+        self.Minv = np.linalg.inv(self.M)
+        self.coef, bounded = primitive_coef(spec["primitive"])
+        self.forms = qd.PrincipalForms(self.coef[None])
+        perts = spec.get("perturbations") or []
+        pc, amp = [], []
+        for p in perts:
+            if "quadric" in p:
+                pc.append(qd.coefficients_from_dict(p["quadric"]))
+            else:
+                pc.append(qd.ellipsoid_coef(p["center"], p["radii"], -1.0))
+            amp.append(float(p["amplitude"]))
+        self.pcoef = np.array(pc, dtype=np.float64).reshape(-1, 10)
+        self.amp = np.array(amp, dtype=np.float64)
+        self.npert = len(amp)
+        self.pforms = qd.PrincipalForms(self.pcoef) if self.npert else None
+        b = spec.get("bounds")
+        self.bounds = None if b is None else (np.asarray(b["min"], float), np.asarray(b["max"], float))
+
+        # object-space box that contains {F <= 0}: dents only shrink the base's inside,
+        # bulges (f < 0) can add their support
+        box = None
+        if bounded:
+            box = quadric_box(self.coef)
+            if box is None:        # the base is empty: only bulges can make an inside
+                box = (np.full(3, np.inf), np.full(3, -np.inf))
+            for k in np.nonzero(self.amp < 0)[0]:
+                nb = None
+                if _positive_definite(-self.pcoef[k]):
+                    nb = quadric_box(-self.pcoef[k])
+                if nb is None and not _positive_definite(-self.pcoef[k]):
+                    if self.bounds is None:
+                        raise SceneError(
+                            f"{path}.bounds",
+                            f"required: perturbations[{k}] bulges outwards with an unbounded "
+                            "support, so the object has no finite extent without a clip box")
+                    box = None
+                    break
+                if nb is not None:
+                    box = (np.minimum(box[0], nb[0]), np.maximum(box[1], nb[1]))
+        if self.bounds is not None:
+            if box is None:
+                box = self.bounds
+            else:
+                box = (np.maximum(box[0], self.bounds[0]), np.minimum(box[1], self.bounds[1]))
+        if box is None:
+            raise SceneError(f"{path}.bounds", "required for an unbounded primitive")
+        self.box = box
+        self.box_empty = bool(np.any(box[0] > box[1]))
+
+        mat = spec["material"]
+        self.kind = mat["type"]
+        self.texture = None
+        self.inverse = False
+        if mat.get("texture") and make_texture is not None:
+            self.texture = make_texture(mat["texture"], base_dir)
+            self.inverse = mat.get("texture_mode", "proportional") == "inverse"
+        if self.kind == "volume":
+            self.sigma0 = float(mat["density"])
+            self.edge = float(mat.get("edge", 0.0))
+            self.albedo = colour(mat.get("albedo", [1.0, 1.0, 1.0]))
+            self.emission = np.asarray(mat.get("emission", [0.0, 0.0, 0.0]), dtype=np.float64)
+            self.phase = (float(mat.get("phase_g", 0.0)), float(mat.get("phase_g2", 0.0)),
+                          float(mat.get("phase_blend", 0.0)))
+        else:
+            self.sigma0 = np.inf
+            self.edge = 0.0
+            self.color = colour(mat.get("color", [1.0, 1.0, 1.0]))
+            self.shading = mat.get("shading", "flat")
+            self.material = mat
+        self.emissive = self.kind == "volume" and bool(np.any(self.emission > 0))
+
+    # world extent ------------------------------------------------------------------------------
+    def world_corners(self):
+        lo, hi = self.box
+        c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
+                      for z in (lo[2], hi[2])])
+        return c @ self.M[:3, :3].T + self.M[:3, 3]
+
+    def world_box(self):
+        c = self.world_corners()
+        return c.min(axis=0), c.max(axis=0)
+
+    # point evaluation (object space) ------------------------------------------------------------
+    def F(self, p):
+        """F at object-space points (n, 3)."""
+        ph = qd.phi(p)
+        v = ph @ self.coef
+        if self.npert:
+            q = np.maximum(ph @ self.pcoef.T, 0.0)
+            v = v + (q * q * q) @ self.amp
+        return v
+
+    def gradient(self, p):
+        g = qd.gradient(self.coef, p)
+        if self.npert:
+            q = np.maximum(qd.evaluate(self.pcoef, p), 0.0)     # (n, K)
+            for k in np.nonzero(np.any(q > 0, axis=0))[0]:
+                g = g + (3 * self.amp[k] * q[:, k] ** 2)[:, None] * qd.gradient(self.pcoef[k], p)
+        return g
+
+    def texture_value(self, p):
+        if self.texture is None:
+            return None
+        return self.texture.sample(p)
+
+    def shape(self, Fv):
+        """s(F): 1 inside for a hard edge, clamp(-F / w, 0, 1) for a soft one."""
+        if self.edge > 0:
+            return np.clip(-Fv / self.edge, 0.0, 1.0)
+        return (Fv <= 0).astype(np.float64)
+
+    def tau(self, t):
+        if t is None:
+            return 1.0
+        return 1.0 - t if self.inverse else t
+
+    def in_box(self, p):
+        if self.bounds is None:
+            return np.ones(len(p), dtype=bool)
+        lo, hi = self.bounds
+        return np.all((p >= lo) & (p <= hi), axis=1)
+
+    def sigma(self, p):
+        """Extinction at object-space points (n, 3) (volumes only)."""
+        Fv = self.F(p)
+        s = self.shape(Fv) * self.in_box(p)
+        t = self.texture_value(p)
+        return self.sigma0 * s * self.tau(t)
+
+    def to_object(self, points_world):
+        return points_world @ self.Minv[:3, :3].T + self.Minv[:3, 3]
+
+
+class CompiledScene:
+    def __init__(self, scene, base_dir=None):
+        try:
+            from .textures import make_texture
+        except ImportError:          # pragma: no cover - textures module missing
+            make_texture = None
+        self.objects = []
+        for i, spec in enumerate(scene.get("objects", [])):
+            obj = CompiledObject(i, spec, base_dir, make_texture)
+            if not obj.box_empty:
+                self.objects.append(obj)
+        self.volumes = [o for o in self.objects if o.kind == "volume"]
+        self.surfaces = [o for o in self.objects if o.kind == "surface"]
+
+    def sigma_world(self, points):
+        """Total extinction of all volume objects at world points (n, 3)."""
+        points = np.asarray(points, dtype=np.float64)
+        out = np.zeros(len(points))
+        for o in self.volumes:
+            p = o.to_object(points)
+            lo, hi = o.box
+            m = np.all((p >= lo) & (p <= hi), axis=1)
+            if np.any(m):
+                out[m] += o.sigma(p[m])
+        return out
+
+    def opaque_world(self, points):
+        """True where a point lies inside an opaque surface object."""
+        points = np.asarray(points, dtype=np.float64)
+        out = np.zeros(len(points), dtype=bool)
+        for o in self.surfaces:
+            p = o.to_object(points)
+            lo, hi = o.box
+            m = np.all((p >= lo) & (p <= hi), axis=1)
+            if np.any(m):
+                out[m] |= o.F(p[m]) <= 0
+        return out
+
+    def world_box(self, kinds=("volume", "surface")):
+        boxes = [o.world_box() for o in self.objects if o.kind in kinds]
+        if not boxes:
+            return None
+        return (np.min([b[0] for b in boxes], axis=0), np.max([b[1] for b in boxes], axis=0))
+
+
+def compile_scene(scene, base_dir=None):
+    return CompiledScene(scene, base_dir)

@@ -1,0 +1,169 @@
+"""Quadric forms: value, gradient, polynomial coefficients along rays, interval bounds.
+
+A quadric is Q(x) = x^T A x + b.x + c with A symmetric, stored as the ten coefficients
+``[xx, yy, zz, xy, xz, yz, x, y, z, c]`` (the scene description's ``general`` form), so that
+Q(x) = phi(x) . coef with phi(x) = [x^2, y^2, z^2, xy, xz, yz, x, y, z, 1].  Every evaluation of
+many quadrics at many points is therefore one matrix product.
+
+Along a ray p(u) = p0 + u d every quadric is a polynomial a u^2 + b u + c whose coefficients are
+again matrix products (``ray_coefficients``); its range over [u0, u1] is exact (``quadratic_range``).
+
+Over a convex cell (given by its corners) a quadric is bounded through its principal-axes form
+Q = sum_k lam_k (w_k - m_k)^2 + sum_k l_k w_k + c' with w_k = v_k . x linear: the range of a linear
+form over a convex polytope is attained at its corners, so each term is bounded exactly and the sum
+conservatively (``PrincipalForms.cell_range``).
+"""
+
+import numpy as np
+
+COEFF_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz", "x", "y", "z", "c")
+
+
+def coefficients_from_dict(d):
+    return np.array([float(d.get(k, 0.0)) for k in COEFF_NAMES], dtype=np.float64)
+
+
+def matrix_parts(coef):
+    """(A, b, c) of a coefficient vector (..., 10)."""
+    coef = np.asarray(coef, dtype=np.float64)
+    xx, yy, zz, xy, xz, yz, x, y, z, c = np.moveaxis(coef, -1, 0)
+    A = np.stack([np.stack([xx, xy / 2, xz / 2], -1),
+                  np.stack([xy / 2, yy, yz / 2], -1),
+                  np.stack([xz / 2, yz / 2, zz], -1)], -2)
+    b = np.stack([x, y, z], -1)
+    return A, b, c
+
+
+def coef_from_parts(A, b, c):
+    A = np.asarray(A, dtype=np.float64)
+    return np.array([A[0, 0], A[1, 1], A[2, 2], 2 * A[0, 1], 2 * A[0, 2], 2 * A[1, 2],
+                     b[0], b[1], b[2], c], dtype=np.float64)
+
+
+def ellipsoid_coef(center, radii, sign=1.0):
+    """sign * ((x-c)/r)^2 summed - sign: sign=+1 gives the ellipsoid primitive (negative inside),
+    sign=-1 the perturbation form 1 - sum((x-c)/r)^2 (positive inside)."""
+    center = np.asarray(center, dtype=np.float64)
+    inv = 1.0 / np.asarray(radii, dtype=np.float64) ** 2
+    A = np.diag(inv) * sign
+    b = -2.0 * center * inv * sign
+    c = (np.sum(center ** 2 * inv) - 1.0) * sign
+    return coef_from_parts(A, b, c)
+
+
+def transform_coef(coef, M):
+    """Coefficients of Q(M x) for an affine 4x4 (or 3x4) matrix M: the quadric expressed in the
+    frame whose points map to Q's frame through M."""
+    A, b, c = matrix_parts(coef)
+    L = np.asarray(M, dtype=np.float64)[:3, :3]
+    t = np.asarray(M, dtype=np.float64)[:3, 3]
+    A2 = L.T @ A @ L
+    b2 = L.T @ (2 * A @ t + b)
+    c2 = t @ A @ t + b @ t + c
+    return coef_from_parts(A2, b2, c2)
+
+
+def phi(points):
+    """Monomial features (n, 10) of points (n, 3)."""
+    x, y, z = points[:, 0], points[:, 1], points[:, 2]
+    return np.stack([x * x, y * y, z * z, x * y, x * z, y * z, x, y, z, np.ones_like(x)], axis=1)
+
+
+def evaluate(coefs, points):
+    """Values (n, K) of K quadrics (K, 10) at points (n, 3)."""
+    return phi(points) @ np.asarray(coefs).T
+
+
+def gradient(coef, points):
+    """Gradient (n, 3) of one quadric (10,) at points (n, 3)."""
+    A, b, _ = matrix_parts(coef)
+    return 2.0 * points @ A + b
+
+
+def ray_coefficients(coefs, p0, d):
+    """Polynomial coefficients of K quadrics along n rays p(u) = p0 + u d.
+
+    Returns (a, b, c), each (n, K): Q_k(p0 + u d) = a u^2 + b u + c."""
+    coefs = np.asarray(coefs)
+    quad = coefs[:, :6].T                      # (6, K)
+    dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
+    px, py, pz = p0[:, 0], p0[:, 1], p0[:, 2]
+    f2 = np.stack([dx * dx, dy * dy, dz * dz, dx * dy, dx * dz, dy * dz], axis=1)
+    a = f2 @ quad
+    f1 = np.stack([2 * px * dx, 2 * py * dy, 2 * pz * dz,
+                   px * dy + py * dx, px * dz + pz * dx, py * dz + pz * dy], axis=1)
+    b = f1 @ quad + d @ coefs[:, 6:9].T
+    c = phi(p0) @ coefs.T
+    return a, b, c
+
+
+def quadratic_range(a, b, c, u0, u1):
+    """Exact range of a u^2 + b u + c over [u0, u1] (arrays broadcast)."""
+    v0 = (a * u0 + b) * u0 + c
+    v1 = (a * u1 + b) * u1 + c
+    lo = np.minimum(v0, v1)
+    hi = np.maximum(v0, v1)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        us = -b / (2 * a)
+    inside = (a != 0) & (us > u0) & (us < u1)
+    if np.any(inside):
+        vs = c - b * b / (4 * np.where(a != 0, a, 1.0))
+        lo = np.where(inside & (a > 0), np.minimum(lo, vs), lo)
+        hi = np.where(inside & (a < 0), np.maximum(hi, vs), hi)
+    return lo, hi
+
+
+def square_range(lo, hi):
+    """Exact range of x^2 for x in [lo, hi]."""
+    alo, ahi = np.abs(lo), np.abs(hi)
+    top = np.maximum(alo, ahi) ** 2
+    bot = np.where((lo <= 0) & (hi >= 0), 0.0, np.minimum(alo, ahi) ** 2)
+    return bot, top
+
+
+class PrincipalForms:
+    """Principal-axes forms of K quadrics for conservative bounds over convex cells."""
+
+    def __init__(self, coefs):
+        coefs = np.atleast_2d(np.asarray(coefs, dtype=np.float64))
+        A, b, c = matrix_parts(coefs)
+        lam, V = np.linalg.eigh(A)                       # A = V diag(lam) V^T, columns of V
+        self.V = np.ascontiguousarray(np.swapaxes(V, -1, -2))   # (K, 3 forms, 3): rows v_k
+        bp = np.einsum("kij,kj->ki", self.V, b)          # v_k . b
+        scale = np.max(np.abs(lam), axis=1, keepdims=True)
+        nz = np.abs(lam) > 1e-7 * np.where(scale > 0, scale, 1.0)
+        safe = np.where(nz, lam, 1.0)
+        self.m = np.where(nz, -bp / (2 * safe), 0.0)      # centre of the completed square
+        self.lam = lam                                    # quadratic weight of each form
+        self.lin = np.where(nz, 0.0, bp)                  # linear weight where lam ~ 0
+        self.const = c - np.sum(np.where(nz, lam * self.m ** 2, 0.0), axis=1)
+        self.nz = nz
+
+    def cell_range(self, corners, index=None):
+        """Range of quadric ``index[p]`` over the convex hull of ``corners[p]`` (P, 8, 3).
+
+        With index None, all K quadrics over every cell: corners (P, 8, 3) -> (P, K)."""
+        if index is None:
+            w = np.einsum("pcj,kfj->pkfc", corners, self.V)   # (P, K, 3, 8)
+            V = None
+            lam, m, lin, nz, const = self.lam, self.m, self.lin, self.nz, self.const
+        else:
+            V = self.V[index]                                 # (P, 3, 3)
+            w = np.einsum("pcj,pfj->pfc", corners, V)         # (P, 3, 8)
+            lam, m, lin, nz, const = (self.lam[index], self.m[index], self.lin[index],
+                                      self.nz[index], self.const[index])
+        wlo = w.min(axis=-1)
+        whi = w.max(axis=-1)
+        # quadratic terms lam (w - m)^2 where lam != 0, linear terms lin w otherwise; where lam is
+        # tiny but not zero its quadratic part is kept too (conservatively, as lam w^2)
+        slo, shi = square_range(wlo - m, whi - m)
+        qlo = np.where(lam >= 0, lam * slo, lam * shi)
+        qhi = np.where(lam >= 0, lam * shi, lam * slo)
+        s2lo, s2hi = square_range(wlo, whi)
+        tlo = np.where(lam >= 0, lam * s2lo, lam * s2hi)
+        thi = np.where(lam >= 0, lam * s2hi, lam * s2lo)
+        llo = np.minimum(lin * wlo, lin * whi)
+        lhi = np.maximum(lin * wlo, lin * whi)
+        lo = np.where(nz, qlo, tlo + llo).sum(axis=-1) + const
+        hi = np.where(nz, qhi, thi + lhi).sum(axis=-1) + const
+        return lo, hi

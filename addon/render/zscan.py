@@ -1,0 +1,333 @@
+"""Z-scan: along-ray refinement inside leaf cells and exact front-to-back compositing.
+
+Along a ray p(u) = p0 + u d (object space, u = t - t_mid, t the camera depth) every quadric is a
+polynomial a u^2 + b u + c, so F restricted to a ray segment is bounded exactly term by term
+(``quadrics.quadratic_range``; R = max(q, 0)^3 is monotone).  Each ray segment of a leaf cell is
+refined by 1D interval subdivision: pieces where F > 0 are dropped, pieces entirely inside are
+integrated exactly (hard edge, no texture) or sampled at the step spacing, and boundary pieces are
+bisected down to the step and then resolved by a bracketed root search (Illinois), so a
+homogeneous hard-edged object's opacity is integrated to round-off.  Features thinner than a step
+are never skipped: a boundary piece whose ends are both outside is bisected further until its
+possible optical depth is negligible.
+
+Each piece carries a constant extinction sigma and source j (radiance emitted or scattered per
+world length).  Pieces of all objects of a ray are merged into elementary intervals (overlaps add)
+and composited front to back, each exactly: with L the world length of the interval (the depth
+step mapped back through the perspective transform) and tau = sigma L,
+    opacity = 1 - exp(-tau) = -expm1(-tau),   radiance += T * j * L * (-expm1(-tau) / tau).
+"""
+
+import numpy as np
+
+from . import quadrics as qd
+
+MAX_ELEMS = 1 << 21        # cap on pieces x perturbations evaluated at once
+
+
+def _phi1(tau):
+    """(1 - exp(-tau)) / tau, stable, 1 at tau = 0."""
+    out = np.ones_like(tau)
+    m = tau > 1e-12
+    out[m] = -np.expm1(-tau[m]) / tau[m]
+    return out
+
+
+class RayCoefficients:
+    """Polynomial coefficients of one object's quadrics along a batch of rays."""
+
+    def __init__(self, obj, origins, dirs, perts):
+        Minv = obj.Minv
+        self.o = origins @ Minv[:3, :3].T + Minv[:3, 3]
+        self.d = dirs @ Minv[:3, :3].T
+        centre = 0.5 * (obj.box[0] + obj.box[1])
+        dd = np.einsum("ij,ij->i", self.d, self.d)
+        # reparametrise about the point of the ray closest to the object's centre
+        self.tm = np.einsum("ij,ij->i", centre - self.o, self.d) / dd
+        p0 = self.o + self.tm[:, None] * self.d
+        a, b, c = qd.ray_coefficients(obj.coef[None], p0, self.d)
+        self.base = np.stack([a[:, 0], b[:, 0], c[:, 0]], axis=1)
+        self.perts = np.asarray(perts, dtype=np.int64)
+        if len(self.perts):
+            self.A, self.B, self.C = qd.ray_coefficients(obj.pcoef[self.perts], p0, self.d)
+            self.amp = obj.amp[self.perts]
+        else:
+            self.A = self.B = self.C = None
+            self.amp = np.zeros(0)
+        self.pos = np.maximum(self.amp, 0.0)
+        self.neg = np.minimum(self.amp, 0.0)
+        # clip box along each ray, in t
+        if obj.bounds is not None:
+            lo, hi = obj.bounds
+            with np.errstate(divide="ignore", invalid="ignore"):
+                inv = 1.0 / self.d
+                ta = (lo - self.o) * inv
+                tb = (hi - self.o) * inv
+            tmin = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
+            tmax = np.where(np.isnan(ta), np.inf, np.maximum(ta, tb))
+            # a ray parallel to a slab: inside it or not
+            par = self.d == 0
+            inside_par = (self.o >= lo) & (self.o <= hi)
+            tmin = np.where(par, np.where(inside_par, -np.inf, np.inf), tmin)
+            tmax = np.where(par, np.where(inside_par, np.inf, -np.inf), tmax)
+            self.clip0 = tmin.max(axis=1)
+            self.clip1 = tmax.min(axis=1)
+        else:
+            self.clip0 = np.full(len(self.o), -np.inf)
+            self.clip1 = np.full(len(self.o), np.inf)
+
+    def chunks(self, n):
+        U = max(1, len(self.perts))
+        step = max(1, MAX_ELEMS // U)
+        for s in range(0, n, step):
+            yield slice(s, min(n, s + step))
+
+    def value(self, r, u):
+        """F at parameters u of rays r."""
+        out = np.empty(len(r))
+        for sl in self.chunks(len(r)):
+            rr, uu = r[sl], u[sl]
+            bc = self.base[rr]
+            v = (bc[:, 0] * uu + bc[:, 1]) * uu + bc[:, 2]
+            if self.A is not None:
+                uc = uu[:, None]
+                q = (self.A[rr] * uc + self.B[rr]) * uc + self.C[rr]
+                np.maximum(q, 0.0, out=q)
+                v = v + (q * q * q) @ self.amp
+            out[sl] = v
+        return out
+
+    def bounds(self, r, u0, u1):
+        """Conservative range of F over [u0, u1] on rays r."""
+        lo = np.empty(len(r))
+        hi = np.empty(len(r))
+        for sl in self.chunks(len(r)):
+            rr, a0, a1 = r[sl], u0[sl], u1[sl]
+            bc = self.base[rr]
+            l, h = qd.quadratic_range(bc[:, 0], bc[:, 1], bc[:, 2], a0, a1)
+            if self.A is not None:
+                ql, qh = qd.quadratic_range(self.A[rr], self.B[rr], self.C[rr],
+                                            a0[:, None], a1[:, None])
+                rl = np.maximum(ql, 0.0) ** 3
+                rh = np.maximum(qh, 0.0) ** 3
+                l = l + rl @ self.pos + rh @ self.neg
+                h = h + rh @ self.pos + rl @ self.neg
+            lo[sl], hi[sl] = l, h
+        return lo, hi
+
+
+def _split(r, u0, u1, m):
+    """Split pieces into m[i] equal parts."""
+    idx = np.repeat(np.arange(len(r)), m)
+    k = np.arange(len(idx)) - np.repeat(np.cumsum(m) - m, m)
+    w = (u1 - u0)[idx] / m[idx]
+    a = u0[idx] + k * w
+    return r[idx], a, a + w
+
+
+def _roots(rc, r, a, b, fa, fb, iters=30):
+    """Bracketed root of F on [a, b] (fa, fb of opposite signs): Illinois, then a final secant."""
+    a, b, fa, fb = a.copy(), b.copy(), fa.copy(), fb.copy()
+    for _ in range(iters):
+        denom = fb - fa
+        x = np.where(denom != 0, b - fb * (b - a) / np.where(denom != 0, denom, 1.0), 0.5 * (a + b))
+        x = np.clip(x, np.minimum(a, b), np.maximum(a, b))
+        fx = rc.value(r, x)
+        same = (fx > 0) == (fb > 0)
+        # Illinois: when the new point falls on the same side as b, keep a and halve its value
+        a = np.where(same, a, b)
+        fa = np.where(same, fa * 0.5, fb)
+        b, fb = x, fx
+        if np.all(np.abs(b - a) <= 1e-13 * (1 + np.abs(b))):
+            break
+    return b
+
+
+class Refined:
+    """Pieces of one object along rays: inside pieces and sampled pieces."""
+
+    def __init__(self):
+        self.parts = []      # (r, u0, u1, s_weight or None, sample_u or None)
+
+    def add(self, r, u0, u1, weight=None, us=None):
+        if len(r):
+            self.parts.append((r, u0, u1, weight, us))
+
+
+def refine(rc, obj, r, u0, u1, dlen, h, sampled, jit, stats, dip_tol=1e-5, max_levels=60):
+    """Refine ray segments [u0, u1] (rays r) of one object.
+
+    Returns a list of pieces (r, u0, u1, shape, us): ``shape`` is s(F) at the sample point (None
+    when s = 1 over the piece), ``us`` the sample parameter (None when the piece needs no sample,
+    i.e. it is exact).  ``h`` is the world step, ``dlen`` the world length per unit t of each ray,
+    ``jit`` the per-ray jitter in [0, 1)."""
+    out = Refined()
+    soft = obj.edge > 0
+    surface = obj.kind == "surface"
+    sig = obj.sigma0 if not surface else np.inf
+    for _level in range(max_levels):
+        if len(r) == 0:
+            break
+        lo, hi = rc.bounds(r, u0, u1)
+        stats["interval_evals"] += len(r)
+        keep = lo <= 0
+        r, u0, u1, lo, hi = r[keep], u0[keep], u1[keep], lo[keep], hi[keep]
+        if len(r) == 0:
+            break
+        full = hi <= -obj.edge
+        lw = (u1 - u0) * dlen[r]
+        # entirely inside: exact, or sampled at the step
+        if np.any(full):
+            fr, f0, f1, fl = r[full], u0[full], u1[full], lw[full]
+            if sampled and not surface:
+                m = np.maximum(1, np.ceil(fl / h)).astype(np.int64)
+                sr, s0, s1 = _split(fr, f0, f1, m)
+                out.add(sr, s0, s1, None, s0 + jit[sr] * (s1 - s0))
+            else:
+                out.add(fr, f0, f1, None, None)
+        mixed = ~full
+        r, u0, u1, lw = r[mixed], u0[mixed], u1[mixed], lw[mixed]
+        if len(r) == 0:
+            break
+        long_ = lw > h
+        nxt_r, nxt_0, nxt_1 = [], [], []
+        if np.any(long_):
+            lr, l0, l1, ll = r[long_], u0[long_], u1[long_], lw[long_]
+            if (sampled or soft) and not surface:
+                m = np.clip(np.ceil(ll / h), 2, 16).astype(np.int64)
+            else:
+                m = np.full(len(lr), 2, dtype=np.int64)
+            a, b, c = _split(lr, l0, l1, m)
+            nxt_r.append(a), nxt_0.append(b), nxt_1.append(c)
+        short = ~long_
+        if np.any(short):
+            sr, s0, s1, sl = r[short], u0[short], u1[short], lw[short]
+            if soft:
+                us = s0 + jit[sr] * (s1 - s0)
+                Fs = rc.value(sr, us)
+                stats["samples"] += len(sr)
+                w = np.clip(-Fs / obj.edge, 0.0, 1.0)
+                nz = w > 0
+                out.add(sr[nz], s0[nz], s1[nz], w[nz], us[nz])
+            else:
+                fa = rc.value(sr, s0)
+                fb = rc.value(sr, s1)
+                stats["samples"] += 2 * len(sr)
+                ina, inb = fa <= 0, fb <= 0
+                both_in = ina & inb
+                cross = ina != inb
+                both_out = ~ina & ~inb
+                if np.any(both_in):
+                    br, b0, b1 = sr[both_in], s0[both_in], s1[both_in]
+                    us = b0 + jit[br] * (b1 - b0) if (sampled and not surface) else None
+                    out.add(br, b0, b1, None, us)
+                if np.any(cross):
+                    cr, c0, c1 = sr[cross], s0[cross], s1[cross]
+                    root = _roots(rc, cr, c0, c1, fa[cross], fb[cross])
+                    stats["samples"] += len(cr) * 8
+                    starts_in = ina[cross]
+                    p0 = np.where(starts_in, c0, root)
+                    p1 = np.where(starts_in, root, c1)
+                    us = p0 + jit[cr] * (p1 - p0) if (sampled and not surface) else None
+                    out.add(cr, p0, p1, None, us)
+                if np.any(both_out):
+                    # a feature thinner than the piece may hide between its ends: keep bisecting
+                    # while the optical depth it could hold matters
+                    orr, o0, o1, ol = sr[both_out], s0[both_out], s1[both_out], sl[both_out]
+                    if surface:
+                        more = ol > dip_tol * h
+                    else:
+                        more = sig * ol > dip_tol
+                    if np.any(more):
+                        a, b, c = _split(orr[more], o0[more], o1[more],
+                                         np.full(int(more.sum()), 2, dtype=np.int64))
+                        nxt_r.append(a), nxt_0.append(b), nxt_1.append(c)
+        if nxt_r:
+            r, u0, u1 = np.concatenate(nxt_r), np.concatenate(nxt_0), np.concatenate(nxt_1)
+        else:
+            break
+    return out.parts
+
+
+class Film:
+    """Per-ray accumulators of a batch, composited front to back."""
+
+    def __init__(self, n, dlen):
+        self.rgb = np.zeros((n, 3))
+        self.T = np.ones(n)
+        self.depth = np.full(n, np.inf)
+        self.done = np.zeros(n, dtype=bool)
+        self.dlen = dlen
+
+    def composite(self, ray, ta, tb, sigma, j, hit_ray=None, hit_t=None, hit_rgb=None):
+        """Add pieces (ray, [ta, tb], sigma, j (m, 3)) and opaque hits, all lying behind what was
+        composited before on each ray."""
+        n = len(self.T)
+        hit = np.full(n, np.inf)
+        hcol = np.zeros((n, 3))
+        if hit_ray is not None and len(hit_ray):
+            order = np.lexsort((hit_t, hit_ray))
+            hr, ht, hc = hit_ray[order], hit_t[order], hit_rgb[order]
+            first = np.ones(len(hr), dtype=bool)
+            first[1:] = hr[1:] != hr[:-1]
+            hit[hr[first]] = ht[first]
+            hcol[hr[first]] = hc[first]
+        if len(ray):
+            tb = np.minimum(tb, hit[ray])
+            ok = tb > ta
+            ray, ta, tb, sigma, j = ray[ok], ta[ok], tb[ok], sigma[ok], j[ok]
+        if len(ray):
+            # elementary intervals of the union of pieces, overlapping pieces add
+            m = len(ray)
+            er = np.concatenate([ray, ray])
+            et = np.concatenate([ta, tb])
+            ds = np.concatenate([sigma, -sigma])
+            dj = np.concatenate([j, -j])
+            order = np.lexsort((np.concatenate([np.zeros(m), np.ones(m)]), et, er))
+            er, et, ds, dj = er[order], et[order], ds[order], dj[order]
+            cs = np.cumsum(ds)
+            cj = np.cumsum(dj, axis=0)
+            first = np.ones(len(er), dtype=bool)
+            first[1:] = er[1:] != er[:-1]
+            start = np.nonzero(first)[0]
+            seg = np.cumsum(first) - 1
+            base_s = (cs - ds)[start][seg]
+            base_j = (cj - dj)[start][seg]
+            s_run = cs - base_s
+            j_run = cj - base_j
+            # interval k runs from event k to event k+1 of the same ray
+            valid = np.zeros(len(er), dtype=bool)
+            valid[:-1] = er[:-1] == er[1:]
+            k = np.nonzero(valid)[0]
+            ir = er[k]
+            t0 = et[k]
+            t1 = et[k + 1]
+            s_k = np.maximum(s_run[k], 0.0)
+            j_k = np.maximum(j_run[k], 0.0)
+            L = (t1 - t0) * self.dlen[ir]
+            tau = s_k * L
+            # exclusive optical depth before each interval, per ray
+            ctau = np.cumsum(tau)
+            kf = np.ones(len(ir), dtype=bool)
+            kf[1:] = ir[1:] != ir[:-1]
+            kseg = np.cumsum(kf) - 1
+            kstart = np.nonzero(kf)[0]
+            before = ctau - tau - (ctau - tau)[kstart][kseg]
+            Tb = self.T[ir] * np.exp(-before)
+            contrib = (Tb * L * _phi1(tau))[:, None] * j_k
+            np.add.at(self.rgb, ir, contrib)
+            Ta = Tb * np.exp(-tau)
+            # depth where opacity first reaches 0.5
+            cr = (Tb >= 0.5) & (Ta < 0.5) & ~np.isfinite(self.depth[ir])
+            if np.any(cr):
+                with np.errstate(divide="ignore"):
+                    dz = np.log(Tb[cr] / 0.5) / (s_k[cr] * self.dlen[ir[cr]])
+                np.minimum.at(self.depth, ir[cr], t0[cr] + dz)
+            total = np.bincount(ir, weights=tau, minlength=n)
+            self.T = self.T * np.exp(-total)
+        if hit_ray is not None and len(hit_ray):
+            hm = np.isfinite(hit) & ~self.done
+            self.rgb[hm] += self.T[hm, None] * hcol[hm]
+            setd = hm & (self.T >= 0.5) & ~np.isfinite(self.depth)
+            self.depth[setd] = hit[setd]
+            self.T[hm] = 0.0
+            self.done |= hm
