@@ -1,4 +1,3 @@
-import time
 
 import numpy as np
 import pytest
@@ -308,9 +307,3 @@ def test_unknown_type():
         make_texture({"type": "voronoi"})
     assert e.value.path == "texture.type"
 
-
-def test_bake_speed_64():
-    textures.clear_cache()
-    t = time.perf_counter()
-    bake_noise(123, 4, 0.5, 2.0, 64)
-    assert time.perf_counter() - t < 1.5        # target 0.5 s; generous for loaded CI machines

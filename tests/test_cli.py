@@ -1,0 +1,94 @@
+"""The command line as a pipeline uses it: exit codes, one-line errors, files written."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from fclouds import image_io
+
+from reference import look_at
+
+FCLOUDS = [sys.executable, "-m", "fclouds.cli"]
+
+
+def run(*args, cwd=None):
+    return subprocess.run(FCLOUDS + [str(a) for a in args], capture_output=True, text=True,
+                          cwd=cwd, timeout=300)
+
+
+def small_scene(path, **over):
+    data = {"format": "functional-clouds", "version": 1,
+            "camera": {"type": "perspective", "fov_y_deg": 40.0,
+                       "matrix_world": look_at((0, -8, 1), (0, 0, 0)),
+                       "width": 32, "height": 24},
+            "objects": [{"name": "e", "primitive": {"type": "ellipsoid", "radii": [2, 1.5, 1]},
+                         "material": {"type": "volume", "density": 2.0}}],
+            "background": [0.2, 0.3, 0.4],
+            "lights": [{"type": "ambient", "color": [1, 1, 1]}]}
+    data.update(over)
+    path.write_text(json.dumps(data))
+    return path
+
+
+def test_render_writes_exr_with_rgbaz_and_png(tmp_path):
+    scene = small_scene(tmp_path / "s.json")
+    r = run("render", scene, "-o", tmp_path / "out" / "a.exr", "--width", 40, "--height", 20)
+    assert r.returncode == 0, r.stderr
+    ch = image_io.read_exr(tmp_path / "out" / "a.exr")
+    assert set(ch) == {"R", "G", "B", "A", "Z"}
+    assert ch["A"].shape == (20, 40)
+    assert ch["A"].max() > 0.5 and ch["A"][0, 0] == 0          # cloud in the middle, sky at corners
+    assert np.isclose(ch["B"][0, 0], 0.4) and ch["Z"][0, 0] == np.float32(1e10)
+    r = run("render", scene, "-o", tmp_path / "a.png")
+    assert r.returncode == 0, r.stderr
+    png = image_io.read_png(tmp_path / "a.png")
+    assert png.shape == (24, 32, 4) and np.all(png[..., 3] == 255)   # opaque: background fills
+
+
+def test_validate_prints_every_problem(tmp_path):
+    bad = tmp_path / "bad.json"
+    bad.write_text(json.dumps({"format": "functional-clouds", "version": 1,
+                               "camera": {"type": "perspective", "fov_y_deg": 400,
+                                          "width": 0, "height": 10,
+                                          "position": [0, 0, 0], "look_at": [0, 1, 0]},
+                               "objects": [{"primitive": {"type": "cylinder", "radii": [1, 1]},
+                                            "material": {"type": "volume", "density": -1}}]}))
+    r = run("validate", bad)
+    assert r.returncode == 2
+    out = r.stdout
+    for path in ("camera.fov_y_deg", "camera.width", "objects[0].bounds",
+                 "objects[0].material.density"):
+        assert path in out
+    assert "Traceback" not in r.stderr + r.stdout
+    good = small_scene(tmp_path / "good.json")
+    r = run("validate", good)
+    assert r.returncode == 0 and "valid" in r.stdout
+
+
+def test_bad_input_gives_one_line_error_and_keeps_existing_output(tmp_path):
+    out = tmp_path / "keep.png"
+    out.write_bytes(b"precious")
+    missing = run("render", tmp_path / "nope.json", "-o", out)
+    assert missing.returncode == 2 and "not found" in missing.stderr
+    broken = tmp_path / "broken.json"
+    broken.write_text("{\"format\": ")
+    r = run("render", broken, "-o", out)
+    assert r.returncode == 2 and "line 1" in r.stderr
+    nan = tmp_path / "nan.json"
+    small_scene(nan)
+    nan.write_text(nan.read_text().replace("2.0", "NaN"))
+    r = run("render", nan, "-o", out)
+    assert r.returncode == 2 and "objects[0].material.density" in r.stderr
+    r = run("render", small_scene(tmp_path / "s.json"), "-o", tmp_path / "x.tiff")
+    assert r.returncode == 2 and ".exr or .png" in r.stderr
+    for res in (missing, r):
+        assert len(res.stderr.strip().splitlines()) == 1 and "Traceback" not in res.stderr
+    assert out.read_bytes() == b"precious"
+
+
+def test_bad_override_is_refused(tmp_path):
+    r = run("render", small_scene(tmp_path / "s.json"), "-o", tmp_path / "a.png", "--width", "-3")
+    assert r.returncode == 2 and "--width" in r.stderr
