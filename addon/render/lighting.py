@@ -1,0 +1,536 @@
+"""Lights, phase functions and light transmittance (issue 3).
+
+Conventions (see ``docs/lighting.md`` for the derivations and the Cycles mapping):
+
+* Directions are unit vectors.  A sun's ``direction`` is the direction its light TRAVELS (Blender's
+  sun shines along its local -Z).  Camera rays ``ray_dirs`` travel from the eye into the scene.
+* Phase functions take ``cos_theta = dot(light travel direction, -ray_dir)`` -- the cosine between
+  the direction the light travels before scattering and the direction it travels after it (toward
+  the eye).  ``g > 0`` scatters forward: looking toward the sun through a cloud is brighter.  They
+  are normalized over the sphere: ``Int p dOmega = 1`` (same as Cycles' Henyey-Greenstein).
+* Units match Cycles: a sun of ``irradiance`` E (= Blender Sun Strength) gives irradiance E [W/m^2]
+  on a surface facing it; a point light of ``power`` P (= Blender Power) has radiant intensity
+  P / (4 pi) [W/sr], i.e. irradiance P / (4 pi d^2) at distance d; an ambient light of ``color`` C is
+  a uniform environment of radiance C (= a Blender World background of colour C, strength 1).
+* The volume source is ``j = emission + albedo * sigma * S`` with ``S = inscatter(...)``:
+  ``S = sum_lights p(theta) E_light T_light(X) + ambient (x occlusion)``.
+
+Light transmittance comes from grids built once per render (``LightRig.__init__``):
+
+* sun: a grid aligned with the sun (axes u, v across, w along the light), optical depth accumulated
+  along w with the trapezoid rule, looked up trilinearly; soft suns (``angle`` > 0) average 7 such
+  grids over the sun's disk (a degree-3 exact disk rule) when the blur is larger than a cell;
+* point: a perspective ("frustum") grid with rays from the light as one grid axis (one frustum when
+  the light is well outside the volumes' box, else a cube map of six), accumulated along the rays;
+* ambient occlusion: the same as a sun shining straight down (-Z): transmittance toward the zenith.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from .errors import RenderCancelled
+
+__all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
+
+MAX_G = 0.999               # |g| is clamped to this (|g| = 1 is a Dirac)
+_BATCH = 1 << 18            # density evaluations per call while building grids
+_DISK7 = None
+
+
+def hg(cos_theta, g):
+    """Henyey-Greenstein phase function, normalized: Int_sphere hg dOmega = 1, mean cosine = g.
+
+    cos_theta = dot(light travel direction before scattering, direction after scattering)."""
+    g = np.clip(np.asarray(g, dtype=np.float64), -MAX_G, MAX_G)
+    c = np.asarray(cos_theta, dtype=np.float64)
+    denom = 1.0 + g * g - 2.0 * g * c
+    return (1.0 - g * g) / (4.0 * math.pi * denom * np.sqrt(denom))
+
+
+def phase(cos_theta, g, g2=0.0, blend=0.0):
+    """Dual-lobe Henyey-Greenstein: (1 - blend) HG(g) + blend HG(g2)."""
+    blend = np.asarray(blend, dtype=np.float64)
+    p = hg(cos_theta, g)
+    if np.any(blend != 0):
+        p = (1.0 - blend) * p + blend * hg(cos_theta, g2)
+    return p
+
+
+def ramp_color(spec, t=None):
+    """A colour or a ``{"ramp": [[t, rgb], ...]}`` evaluated at texture values t -> (n,3) or (3,).
+
+    Between stops the colour is linear in t, outside it is the nearest stop's colour."""
+    if isinstance(spec, dict) and "ramp" in spec:
+        stops = spec["ramp"]
+        ts = np.array([float(s[0]) for s in stops])
+        cs = np.array([s[1] for s in stops], dtype=np.float64).reshape(-1, 3)
+        t = np.zeros(1) if t is None else np.asarray(t, dtype=np.float64)
+        return np.stack([np.interp(t, ts, cs[:, k]) for k in range(3)], axis=-1)
+    c = np.asarray(spec, dtype=np.float64)
+    if t is None:
+        return c
+    return np.broadcast_to(c, np.shape(t) + (3,)).copy()
+
+
+def _frame(w):
+    """Orthonormal (u, v, w) with w the given direction."""
+    w = np.asarray(w, dtype=np.float64)
+    w = w / np.linalg.norm(w)
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(w)))] = 1.0
+    u = np.cross(w, e)
+    u /= np.linalg.norm(u)
+    v = np.cross(w, u)
+    return u, v, w
+
+
+def _corners(lo, hi):
+    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+
+
+def _disk_rule(half_angle):
+    """7 directions offsets (radius, angle) and weights, exact for cubic polynomials over a disk."""
+    r = math.sqrt(2.0 / 3.0) * half_angle
+    pts = [(0.0, 0.0, 0.25)] + [(r, k * math.pi / 3.0, 0.125) for k in range(6)]
+    return pts
+
+
+def grid_spacing(bounds, quality):
+    """(across, along) light-grid spacing in world units from the quality settings.
+
+    across = 0.02 * L * sqrt(tol / 0.01) with L the half of the smallest box extent (the measured
+    prototype figure: 0.02 object units kept a 2 x 1.5 x 1 cumulus under 1 % error), never finer
+    than half the pixel footprint, then coarsened until the grid has at most ``light_grid_nodes``
+    nodes; along = 1.5 x across (each cell is integrated with 2 sub-steps along the light)."""
+    q = quality or {}
+    lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+    ext = np.maximum(hi - lo, 1e-9)
+    tol = float(q.get("light_tolerance", q.get("tolerance", 0.01)))
+    tol = min(max(tol, 1e-3), 0.25)
+    h = 0.02 * (0.5 * float(ext.min())) * math.sqrt(tol / 0.01)
+    fp = q.get("pixel_footprint")
+    if fp:
+        h = max(h, 0.5 * float(fp))
+    max_nodes = float(q.get("light_grid_nodes", 6e6))
+    diag = float(np.linalg.norm(ext))
+    # nodes of a sun-aligned box of the diagonal's size at worst: (diag/h)^2 * diag/(1.25 h)
+    vol_nodes = lambda hh: (ext.prod() + 3 * hh * diag * diag) / (1.5 * hh ** 3)  # noqa: E731
+    while vol_nodes(h) > max_nodes:
+        h *= 1.1
+    return h, 1.5 * h
+
+
+class _Grid:
+    """Optical depth on a grid whose third axis follows the light; clamped trilinear lookup."""
+
+    tau = None
+
+    def _lookup(self, fi, fj, fk):
+        nu, nv, nw = self.tau.shape
+        fi = np.clip(fi, 0.0, nu - 1.000001)
+        fj = np.clip(fj, 0.0, nv - 1.000001)
+        fk = np.clip(fk, 0.0, nw - 1.000001)
+        i0 = fi.astype(np.intp)
+        j0 = fj.astype(np.intp)
+        k0 = fk.astype(np.intp)
+        tx, ty, tz = fi - i0, fj - j0, fk - k0
+        flat = self.tau.reshape(-1)
+        base = (i0 * nv + j0) * nw + k0
+        out = np.zeros(len(fi))
+        for di, wx in ((0, 1 - tx), (1, tx)):
+            for dj, wy in ((0, 1 - ty), (1, ty)):
+                wxy = wx * wy
+                b = base + (di * nv + dj) * nw
+                out += wxy * ((1 - tz) * flat[b] + tz * flat[b + 1])
+        return out
+
+    def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2):
+        """tau[i,j,k] = Int sigma along column (i,j) up to node k, the column being the line
+        X = col_o + t col_d (t = t0 + k ht, col_o/col_d (nu*nv, 3)).  Composite midpoint rule with
+        `substeps` samples per cell (a sharp edge inside a cell errs by <= sigma h / (2 substeps));
+        only the samples inside the box are evaluated."""
+        nu, nv, nw = self.shape
+        lo, hi = box
+        # t-range of every column inside the box (slab method)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / col_d
+            ta = (lo - col_o) * inv
+            tb = (hi - col_o) * inv
+        tmin = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
+        tmax = np.where(np.isnan(ta), np.inf, np.maximum(ta, tb))
+        par = col_d == 0   # parallel to a slab: inside iff the origin is
+        inside_par = (col_o >= lo) & (col_o <= hi)
+        tmin = np.where(par, np.where(inside_par, -np.inf, np.inf), tmin).max(axis=1)
+        tmax = np.where(par, np.where(inside_par, np.inf, -np.inf), tmax).min(axis=1)
+        cols = np.nonzero(tmax > tmin)[0]
+        acc = np.zeros(nu * nv)
+        tau = np.zeros((nu * nv, nw), dtype=np.float32)
+        co, cd, cmin, cmax = col_o[cols], col_d[cols], tmin[cols], tmax[cols]
+        ds = ht * np.linalg.norm(cd, axis=1) / substeps
+        a = np.zeros(len(cols))
+        evaluated = 0
+        offs = (np.arange(substeps) + 0.5) / substeps
+        for k in range(1, nw):
+            if cancel is not None and k % 8 == 0 and cancel():
+                raise RenderCancelled()
+            for off in offs:
+                t = t0 + (k - 1 + off) * ht
+                idx = np.nonzero((t >= cmin) & (t <= cmax))[0]
+                for s in range(0, len(idx), _BATCH):
+                    part = idx[s:s + _BATCH]
+                    pts = co[part] + t * cd[part]
+                    sig = np.asarray(density(pts), dtype=np.float64)
+                    if opaque is not None:
+                        sig = np.where(np.asarray(opaque(pts), dtype=bool), 1e30, sig)
+                    a[part] += sig * ds[part]
+                evaluated += len(idx)
+            tau[cols, k] = np.minimum(a, 1e4)
+        del acc
+        self.tau = tau.reshape(nu, nv, nw)
+        self.evaluated = evaluated
+
+
+class DirectionalGrid(_Grid):
+    """Sun-aligned optical-depth grid over a box, for light travelling along `direction`."""
+
+    def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None):
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        self.u, self.v, self.w = _frame(direction)
+        R = np.stack([self.u, self.v, self.w])               # world -> frame
+        c = _corners(lo, hi) @ R.T
+        cmin, cmax = c.min(0), c.max(0)
+        h = np.array([h_across, h_across, h_along], dtype=np.float64)
+        cmin = cmin - h                                       # one empty cell of padding each side
+        cmax = cmax + h
+        n = np.maximum(np.ceil((cmax - cmin) / h).astype(int) + 1, 2)
+        self.shape = tuple(int(x) for x in n)
+        self.h = h
+        self.origin = cmin
+        self.R = R
+        ii, jj = np.meshgrid(np.arange(self.shape[0]), np.arange(self.shape[1]), indexing="ij")
+        cu = cmin[0] + ii.reshape(-1) * h[0]
+        cv = cmin[1] + jj.reshape(-1) * h[1]
+        col_o = cu[:, None] * self.u + cv[:, None] * self.v
+        col_d = np.broadcast_to(self.w, col_o.shape)
+        self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel)
+
+    def optical_depth(self, points):
+        p = np.asarray(points, dtype=np.float64) @ self.R.T
+        f = (p - self.origin) / self.h
+        return self._lookup(f[:, 0], f[:, 1], f[:, 2])
+
+
+class PerspectiveGrid(_Grid):
+    """Optical depth from a point light on a frustum grid: X = L + d (w + a u + b v)."""
+
+    def __init__(self, density, bounds, light, axis, arange, brange, drange, h_across, h_along,
+                 opaque=None, cancel=None):
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        self.L = np.asarray(light, dtype=np.float64)
+        self.u, self.v, self.w = _frame(axis)
+        self.R = np.stack([self.u, self.v, self.w])
+        d0, d1 = drange
+        d0 = max(d0 - h_along, 0.0)
+        d1 = d1 + h_along
+        da = h_across / max(d1, 1e-12)
+        a0, a1 = arange[0] - da, arange[1] + da
+        b0, b1 = brange[0] - da, brange[1] + da
+        na = max(int(math.ceil((a1 - a0) / da)) + 1, 2)
+        nb = max(int(math.ceil((b1 - b0) / da)) + 1, 2)
+        nd = max(int(math.ceil((d1 - d0) / h_along)) + 1, 2)
+        self.shape = (na, nb, nd)
+        self.origin = np.array([a0, b0, d0])
+        self.h = np.array([(a1 - a0) / (na - 1), (b1 - b0) / (nb - 1), (d1 - d0) / (nd - 1)])
+        o, h = self.origin, self.h
+        ii, jj = np.meshgrid(np.arange(na), np.arange(nb), indexing="ij")
+        a = o[0] + ii.reshape(-1) * h[0]
+        b = o[1] + jj.reshape(-1) * h[1]
+        col_d = self.w + a[:, None] * self.u + b[:, None] * self.v
+        col_o = np.broadcast_to(self.L, col_d.shape)
+        self._accumulate(density, opaque, col_o, col_d, o[2], h[2], (lo, hi), cancel)
+
+    def local(self, points):
+        p = (np.asarray(points, dtype=np.float64) - self.L) @ self.R.T
+        return p
+
+    def optical_depth(self, points, p=None):
+        p = self.local(points) if p is None else p
+        d = p[:, 2]
+        ok = d > 0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            a = np.where(ok, p[:, 0] / np.where(ok, d, 1.0), 0.0)
+            b = np.where(ok, p[:, 1] / np.where(ok, d, 1.0), 0.0)
+        fi = (a - self.origin[0]) / self.h[0]
+        fj = (b - self.origin[1]) / self.h[1]
+        fk = (d - self.origin[2]) / self.h[2]
+        out = self._lookup(fi, fj, fk)
+        # outside the frustum's (a, b) range no volume lies between the point and the light
+        nu, nv, _ = self.shape
+        outside = (fi < 0) | (fi > nu - 1) | (fj < 0) | (fj > nv - 1) | ~ok
+        out[outside] = 0.0
+        return out
+
+
+class _PointShadow:
+    """Point-light optical depth: one frustum, or a cube map of six when the light is near/inside."""
+
+    def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None):
+        lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
+        L = np.asarray(light, dtype=np.float64)
+        corners = _corners(lo, hi) - L
+        centre = 0.5 * (lo + hi) - L
+        self.grids, self.faces = [], None
+        dist = np.linalg.norm(centre)
+        if dist > 0:
+            u, v, w = _frame(centre / dist)
+            p = corners @ np.stack([u, v, w]).T
+            if np.all(p[:, 2] > 0):
+                a, b = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
+                if max(np.abs(a).max(), np.abs(b).max()) <= 1.5:
+                    self.grids = [PerspectiveGrid(density, bounds, L, w, (a.min(), a.max()),
+                                                  (b.min(), b.max()), (p[:, 2].min(), p[:, 2].max()),
+                                                  h_across, h_along, opaque, cancel)]
+                    return
+        # cube map: face (axis, sign); a, b in [-1, 1]
+        self.faces = []
+        for ax in range(3):
+            for sign in (1.0, -1.0):
+                dmax = float((sign * corners[:, ax]).max())
+                if dmax <= 0:
+                    continue
+                axis = np.zeros(3)
+                axis[ax] = sign
+                g = PerspectiveGrid(density, bounds, L, axis, (-1.0, 1.0), (-1.0, 1.0), (0.0, dmax),
+                                    h_across, h_along, opaque, cancel)
+                self.faces.append((ax, sign, g))
+        self.L = L
+
+    @property
+    def evaluated(self):
+        gs = self.grids if self.faces is None else [f[2] for f in self.faces]
+        return sum(g.evaluated for g in gs)
+
+    @property
+    def nodes(self):
+        gs = self.grids if self.faces is None else [f[2] for f in self.faces]
+        return sum(int(np.prod(g.shape)) for g in gs)
+
+    def optical_depth(self, points):
+        if self.faces is None:
+            return self.grids[0].optical_depth(points)
+        q = np.asarray(points, dtype=np.float64) - self.L
+        dom = np.argmax(np.abs(q), axis=1)
+        sgn = np.sign(q[np.arange(len(q)), dom])
+        out = np.zeros(len(q))
+        for ax, sign, g in self.faces:
+            m = (dom == ax) & (sgn == sign)
+            if np.any(m):
+                out[m] = g.optical_depth(points[m])
+        return out
+
+
+class LightRig:
+    """All lights of a scene with their precomputed transmittance.
+
+    lights: normalized ``scene["lights"]``; density(points (n,3) float64) -> sigma (n,) (sum over all
+    volumes, world units); bounds_world: (min (3,), max (3,)) of all volumes (None = no volumes: no
+    shadows); quality: {"tolerance", "pixel_footprint", optional "light_grid_nodes" (default 6e6),
+    "multiple_scattering": {"octaves", "a", "b", "c"}}; opaque(points) -> bool (n,) optional
+    (surfaces that cast shadows onto volumes and each other); cancel() -> bool polled while building.
+    """
+
+    def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None):
+        import time
+        t0 = time.perf_counter()
+        q = dict(quality or {})
+        self.lights = list(lights or [])
+        self.quality = q
+        ms = q.get("multiple_scattering") or {}
+        n_oct = int(ms.get("octaves", 1) or 1)
+        a, b, c = (float(ms.get(k, 0.5)) for k in ("a", "b", "c"))
+        self.octaves = [(a ** k, b ** k, c ** k) for k in range(max(n_oct, 1))]
+        self.has_volume = bounds_world is not None and density is not None
+        if self.has_volume:
+            lo, hi = (np.asarray(x, dtype=np.float64) for x in bounds_world)
+            self.bounds = (lo, hi)
+            self.h_across, self.h_along = grid_spacing(self.bounds, q)
+        else:
+            self.bounds = None
+            self.h_across = self.h_along = None
+        self.entries = []          # per light: dict(kind, ...)
+        self.ambient = np.zeros(3)
+        self.ambient_occluded = np.zeros(3)
+        self._ao_grid = None
+        nodes = evaluated = 0
+        for li in self.lights:
+            t = li["type"]
+            if t == "ambient":
+                col = np.asarray(li["color"], dtype=np.float64)
+                if li.get("occlusion") and self.has_volume:
+                    self.ambient_occluded = self.ambient_occluded + col
+                else:
+                    self.ambient = self.ambient + col
+                self.entries.append({"kind": "ambient", "occlusion": bool(li.get("occlusion"))})
+            elif t == "sun":
+                d = np.asarray(li["direction"], dtype=np.float64)
+                d = d / np.linalg.norm(d)
+                e = {"kind": "sun", "dir": d,
+                     "E": float(li.get("irradiance", 1.0)) * np.asarray(li.get("color", [1, 1, 1]), float),
+                     "grids": []}
+                if self.has_volume:
+                    half = 0.5 * float(li.get("angle", 0.0))
+                    ext = float(np.linalg.norm(self.bounds[1] - self.bounds[0]))
+                    rule = [(0.0, 0.0, 1.0)]
+                    if half * ext > 0.5 * self.h_across:
+                        rule = _disk_rule(half)
+                    u, v, _ = _frame(d)
+                    for r, phi, wgt in rule:
+                        dd = d * math.cos(r) + math.sin(r) * (math.cos(phi) * u + math.sin(phi) * v)
+                        g = DirectionalGrid(density, self.bounds, dd, self.h_across, self.h_along, opaque, cancel)
+                        e["grids"].append((wgt, g))
+                        nodes += int(np.prod(g.shape))
+                        evaluated += g.evaluated
+                self.entries.append(e)
+            elif t == "point":
+                P = float(li.get("power", 1000.0))
+                e = {"kind": "point", "pos": np.asarray(li["position"], dtype=np.float64),
+                     "I": P / (4.0 * math.pi) * np.asarray(li.get("color", [1, 1, 1]), float),
+                     "radius": float(li.get("radius", 0.0)), "shadow": None}
+                if self.has_volume:
+                    e["shadow"] = _PointShadow(density, self.bounds, e["pos"], self.h_across, self.h_along,
+                                               opaque, cancel)
+                    nodes += e["shadow"].nodes
+                    evaluated += e["shadow"].evaluated
+                self.entries.append(e)
+            else:
+                raise ValueError(f"unknown light type {t!r}")
+        if np.any(self.ambient_occluded > 0):
+            self._ao_grid = DirectionalGrid(density, self.bounds, (0.0, 0.0, -1.0), self.h_across,
+                                            self.h_along, opaque, cancel)
+            nodes += int(np.prod(self._ao_grid.shape))
+            evaluated += self._ao_grid.evaluated
+        self.stats = {"light_grid_nodes": nodes, "light_grid_density_evaluations": evaluated,
+                      "light_grid_spacing": self.h_across, "light_build_seconds": time.perf_counter() - t0}
+
+    # ---------------------------------------------------------------- helpers
+    @staticmethod
+    def _sun_tau(e, points):
+        return [(w, g.optical_depth(points)) for w, g in e["grids"]]
+
+    def _point_geometry(self, e, points):
+        """Travel direction (n,3), irradiance factor 1/(...) (n,) for volumes, distance (n,)."""
+        dv = points - e["pos"]
+        d2 = np.einsum("ij,ij->i", dv, dv)
+        d = np.sqrt(d2)
+        dirs = dv / np.maximum(d, 1e-300)[:, None]
+        r = e["radius"]
+        # Cycles 4.2 point light of radius r = a disk of radius r facing the point, radiance
+        # P/(4 pi^2 r^2): irradiance (solid angle) = P/(2 pi) / (sqrt(d^2+r^2) (sqrt(d^2+r^2) + d))
+        q = np.sqrt(d2 + r * r)
+        inv = 2.0 / np.maximum(q * (q + d), 1e-300)      # -> 1/d^2 for r = 0
+        return dirs, inv, d
+
+    def transmittance_to_lights(self, points):
+        """One (n,) array per light in input order: T toward the light (ambient: occlusion or 1)."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        out = []
+        for e in self.entries:
+            if e["kind"] == "sun":
+                if not e["grids"]:
+                    out.append(np.ones(len(points)))
+                else:
+                    out.append(sum(w * np.exp(-t) for w, t in self._sun_tau(e, points)))
+            elif e["kind"] == "point":
+                if e["shadow"] is None:
+                    out.append(np.ones(len(points)))
+                else:
+                    out.append(np.exp(-e["shadow"].optical_depth(points)))
+            else:
+                if e["occlusion"] and self._ao_grid is not None:
+                    out.append(np.exp(-self._ao_grid.optical_depth(points)))
+                else:
+                    out.append(np.ones(len(points)))
+        return out
+
+    def inscatter(self, points, ray_dirs, g=0.0, g2=0.0, blend=0.0):
+        """S (n,3) such that the volume source is j = emission + albedo * sigma * S."""
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        rd = np.broadcast_to(np.asarray(ray_dirs, dtype=np.float64).reshape(-1, 3), (n, 3))
+        g = np.broadcast_to(np.asarray(g, dtype=np.float64), (n,))
+        g2 = np.broadcast_to(np.asarray(g2, dtype=np.float64), (n,))
+        blend = np.broadcast_to(np.asarray(blend, dtype=np.float64), (n,))
+        S = np.zeros((n, 3))
+        S += self.ambient
+        if self._ao_grid is not None:
+            S += np.exp(-self._ao_grid.optical_depth(points))[:, None] * self.ambient_occluded
+        for e in self.entries:
+            if e["kind"] == "sun":
+                cos = -(rd @ e["dir"])
+                taus = self._sun_tau(e, points) if e["grids"] else [(1.0, np.zeros(n))]
+                acc = np.zeros(n)
+                for ka, kb, kc in self.octaves:
+                    T = sum(w * np.exp(-ka * t) for w, t in taus)
+                    acc += kb * phase(cos, kc * g, kc * g2, blend) * T
+                S += acc[:, None] * e["E"]
+            elif e["kind"] == "point":
+                dirs, inv, _ = self._point_geometry(e, points)
+                cos = -np.einsum("ij,ij->i", rd, dirs)
+                tau = e["shadow"].optical_depth(points) if e["shadow"] is not None else np.zeros(n)
+                acc = np.zeros(n)
+                for ka, kb, kc in self.octaves:
+                    acc += kb * phase(cos, kc * g, kc * g2, blend) * np.exp(-ka * tau)
+                S += (acc * inv)[:, None] * e["I"]
+        return S
+
+    def shade_surface(self, points, normals, view_dirs, material, color=None):
+        """Radiance (n,3) leaving surface points toward the eye.
+
+        view_dirs: the camera ray directions (travelling from the eye to the surface), like
+        ``ray_dirs`` of :meth:`inscatter`.  color: (n,3) resolved colour (ramps), else
+        material["color"].  flat: the colour, unlit.  phong (normals are flipped toward the eye):
+        ambient*colour*A + sum_lights (E T / pi) * (diffuse*colour*max(n.l,0) + specular*max(r.v,0)^shininess)
+        where A is the ambient radiance (x occlusion), l the direction toward the light, r = reflect(-l, n),
+        v = -view_dir; the 1/pi makes diffuse = 1 a Lambertian BSDF of albedo colour (Cycles' Diffuse).
+        """
+        points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+        n = len(points)
+        if color is None:
+            color = ramp_color(material.get("color", [1.0, 1.0, 1.0]), np.zeros(n))
+        color = np.broadcast_to(np.asarray(color, dtype=np.float64), (n, 3))
+        if material.get("shading", "flat") != "phong":
+            return np.array(color)
+        nrm = np.asarray(normals, dtype=np.float64).reshape(-1, 3)
+        nrm = nrm / np.maximum(np.linalg.norm(nrm, axis=1, keepdims=True), 1e-300)
+        v = -np.broadcast_to(np.asarray(view_dirs, dtype=np.float64).reshape(-1, 3), (n, 3))
+        v = v / np.maximum(np.linalg.norm(v, axis=1, keepdims=True), 1e-300)
+        flip = np.einsum("ij,ij->i", nrm, v) < 0
+        nrm = np.where(flip[:, None], -nrm, nrm)
+        ka, kd = float(material.get("ambient", 0.1)), float(material.get("diffuse", 0.8))
+        ks, shin = float(material.get("specular", 0.2)), float(material.get("shininess", 32.0))
+        A = np.broadcast_to(self.ambient, (n, 3)).copy()
+        if self._ao_grid is not None:
+            A += np.exp(-self._ao_grid.optical_depth(points))[:, None] * self.ambient_occluded
+        out = ka * color * A
+        Ts = self.transmittance_to_lights(points)
+        for e, T in zip(self.entries, Ts):
+            if e["kind"] == "sun":
+                ldir = np.broadcast_to(-e["dir"], (n, 3))
+                E = T[:, None] * e["E"]
+            elif e["kind"] == "point":
+                dirs, _, d = self._point_geometry(e, points)
+                ldir = -dirs
+                # a facing surface receives P / (4 pi (d^2 + r^2)) from Cycles 4.2's disk point light
+                E = (T / np.maximum(d * d + e["radius"] ** 2, 1e-300))[:, None] * e["I"]
+            else:
+                continue
+            ndl = np.einsum("ij,ij->i", nrm, ldir)
+            lit = ndl > 0
+            r = 2.0 * ndl[:, None] * nrm - ldir
+            rv = np.maximum(np.einsum("ij,ij->i", r, v), 0.0)
+            spec = np.where(lit, rv ** shin, 0.0)
+            out = out + (E / math.pi) * (kd * color * np.maximum(ndl, 0.0)[:, None] + ks * spec[:, None])
+        return out

@@ -1,0 +1,234 @@
+"""Phase functions, light transmittance grids, single scattering and surface shading."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fclouds.lighting import LightRig, hg, phase, ramp_color
+
+SUN = {"type": "sun", "direction": [0.0, 0.0, -1.0], "color": [1.0, 1.0, 1.0], "irradiance": 1.0, "angle": 0.0}
+
+
+def _sphere_quad(fun, n=200001):
+    mu = np.linspace(-1, 1, n)
+    w = np.full(n, 2.0 / (n - 1))
+    w[0] = w[-1] = 1.0 / (n - 1)
+    return 2 * math.pi * np.sum(w * fun(mu))
+
+
+@pytest.mark.parametrize("g", [-0.9, -0.3, 0.0, 0.2, 0.6, 0.85])
+def test_hg_normalized_and_mean_cosine(g):
+    assert _sphere_quad(lambda mu: hg(mu, g)) == pytest.approx(1.0, rel=1e-5)
+    assert _sphere_quad(lambda mu: mu * hg(mu, g)) == pytest.approx(g, abs=1e-5)
+
+
+def test_dual_lobe_phase():
+    p = lambda mu: phase(mu, 0.8, -0.4, 0.3)  # noqa: E731
+    assert _sphere_quad(p) == pytest.approx(1.0, rel=1e-5)
+    assert _sphere_quad(lambda mu: mu * p(mu)) == pytest.approx(0.7 * 0.8 + 0.3 * -0.4, abs=1e-5)
+    assert hg(1.0, 0.0) == pytest.approx(1 / (4 * math.pi))
+
+
+def test_forward_scattering_convention():
+    """g > 0: looking toward the sun (ray against the light's travel) is brighter."""
+    rig = LightRig([SUN], None, None, {})
+    up = np.array([[0.0, 0.0, 1.0]])      # camera ray travels up, toward the sun: forward scattering
+    down = np.array([[0.0, 0.0, -1.0]])
+    x = np.zeros((1, 3))
+    assert rig.inscatter(x, up, 0.7)[0, 0] > 10 * rig.inscatter(x, down, 0.7)[0, 0]
+    assert rig.inscatter(x, up, 0.7)[0, 0] == pytest.approx(hg(1.0, 0.7))
+
+
+# ------------------------------------------------------------------ slab, closed form
+@pytest.mark.parametrize("sun_zenith_deg,view_zenith_deg,g", [(0, 0, 0.0), (30, 20, 0.5), (50, 0, -0.3)])
+def test_single_scattering_slab(sun_zenith_deg, view_zenith_deg, g):
+    sigma, H, albedo, E = 1.5, 1.0, 0.9, 2.0
+    half = 2.5
+
+    def dens(p):
+        inside = (np.abs(p[:, 0]) <= half) & (np.abs(p[:, 1]) <= half) & (p[:, 2] >= 0) & (p[:, 2] <= H)
+        return np.where(inside, sigma, 0.0)
+
+    ts, tv = math.radians(sun_zenith_deg), math.radians(view_zenith_deg)
+    sun_dir = np.array([math.sin(ts), 0.0, -math.cos(ts)])
+    ray = np.array([0.0, math.sin(tv), -math.cos(tv)])          # camera looks down into the slab
+    light = dict(SUN, direction=sun_dir.tolist(), irradiance=E)
+    rig = LightRig([light], dens, (np.array([-half, -half, 0.0]), np.array([half, half, H])),
+                   {"tolerance": 0.01, "light_grid_nodes": 8e6})
+    # 1-D quadrature along the camera ray from the top of the slab (entry at the origin, z = H)
+    mu_v, mu_s = math.cos(tv), math.cos(ts)
+    L_ray = H / mu_v
+    m = 4000
+    s = (np.arange(m) + 0.5) * (L_ray / m)
+    pts = np.array([0.0, 0.0, H]) + s[:, None] * ray
+    S = rig.inscatter(pts, np.broadcast_to(ray, (m, 3)), g)[:, 0]
+    L_num = np.sum(albedo * sigma * S * np.exp(-sigma * s)) * (L_ray / m)
+    cos = float(-(ray @ sun_dir))
+    k = mu_v / mu_s + 1.0
+    L_exact = albedo * hg(cos, g) * E * (1 - math.exp(-sigma * L_ray * k)) / k
+    # grid error at the slab's sharp top: |d tau| <= sigma * h_along / 4 (2 sub-steps, documented)
+    bound = sigma * rig.h_along / 4 / mu_s + 0.003
+    assert L_num == pytest.approx(L_exact, rel=bound)
+    assert bound < 0.02
+
+
+# ------------------------------------------------------- grid vs exact shadow marching
+def soft_ellipsoid(radii=(2.0, 1.5, 1.0), sigma0=2.0, edge=0.3):
+    R = np.asarray(radii)
+
+    def dens(p):
+        F = ((p / R) ** 2).sum(1) - 1
+        return sigma0 * np.clip(-F / edge, 0, 1)
+    return dens, (-R, R)
+
+
+def exact_transmittance(dens, pts, travel, length=8.0, steps=8000):
+    s = (np.arange(steps) + 0.5) * (length / steps)
+    tau = np.zeros(len(pts))
+    for sk in s:
+        tau += dens(pts - sk * travel)
+    return np.exp(-tau * (length / steps))
+
+
+def test_sun_grid_against_exact_marching():
+    dens, b = soft_ellipsoid()
+    d = np.array([0.3, -0.2, -1.0])
+    d /= np.linalg.norm(d)
+    rig = LightRig([dict(SUN, direction=d.tolist())], dens, b, {"tolerance": 0.01})
+    pts = np.random.default_rng(1).uniform(-1, 1, (400, 3)) * b[1]
+    T = rig.transmittance_to_lights(pts)[0]
+    Te = exact_transmittance(dens, pts, d)
+    err = np.abs(T - Te)
+    assert err.max() < 0.01 and np.sqrt(np.mean(err ** 2)) < 0.002
+
+
+def test_soft_sun_blurs_but_keeps_energy():
+    dens, b = soft_ellipsoid()
+    sharp = LightRig([SUN], dens, b, {"tolerance": 0.02})
+    soft = LightRig([dict(SUN, angle=math.radians(10))], dens, b, {"tolerance": 0.02})
+    assert len(soft.entries[0]["grids"]) == 7 and len(sharp.entries[0]["grids"]) == 1
+    pts = np.array([[0.0, 0.0, -0.9], [0.0, 0.0, 0.5]])
+    Ts, Tf = sharp.transmittance_to_lights(pts)[0], soft.transmittance_to_lights(pts)[0]
+    np.testing.assert_allclose(Ts, Tf, atol=0.05)
+    # the light is not dimmed outside the cloud
+    out = np.array([[0.0, 0.0, 3.0]])
+    assert soft.inscatter(out, np.array([[1.0, 0, 0]]))[0, 0] == pytest.approx(1 / (4 * math.pi))
+
+
+# ------------------------------------------------------------------- point lights
+def test_point_light_inverse_square():
+    P = 1000.0
+    rig = LightRig([{"type": "point", "position": [1.0, 2.0, 3.0], "color": [1, 1, 1], "power": P, "radius": 0.0}],
+                   None, None, {})
+    for dist in (0.5, 1.0, 4.0, 30.0):
+        x = np.array([[1.0 + dist, 2.0, 3.0]])
+        S = rig.inscatter(x, np.array([[0.0, 1.0, 0.0]]), 0.0)[0, 0]
+        assert S == pytest.approx(P / (4 * math.pi) / dist ** 2 / (4 * math.pi), rel=1e-12)
+
+
+def test_point_light_radius_is_a_disk_like_cycles():
+    P, r, d = 1000.0, 0.5, 2.0
+    rig = LightRig([{"type": "point", "position": [0, 0, d], "color": [1, 1, 1], "power": P, "radius": r}],
+                   None, None, {})
+    mat = {"shading": "phong", "color": [1, 1, 1], "ambient": 0, "diffuse": 1, "specular": 0, "shininess": 1}
+    L = rig.shade_surface(np.zeros((1, 3)), np.array([[0, 0, 1.0]]), np.array([[0, 0, -1.0]]), mat)[0, 0]
+    # measured with Cycles 4.2 (docs/lighting.md): a white diffuse plane 2 m below a 1000 W, r = 0.5 light
+    assert L == pytest.approx(P / (4 * math.pi) / (d * d + r * r) / math.pi, rel=1e-12)
+    assert L * 0.9975 == pytest.approx(5.9459, rel=1e-3)  # 0.9975: cos^3 over the measured patch
+
+
+@pytest.mark.parametrize("light_pos", [[0.0, 0.0, 6.0], [0.3, 0.2, 0.1]])  # outside (frustum), inside (cube map)
+def test_point_light_shadow_grid(light_pos):
+    dens, b = soft_ellipsoid()
+    Lp = np.array(light_pos)
+    rig = LightRig([{"type": "point", "position": light_pos, "color": [1, 1, 1], "power": 100.0, "radius": 0.0}],
+                   dens, b, {"tolerance": 0.01})
+    pts = np.random.default_rng(2).uniform(-1, 1, (300, 3)) * b[1]
+    T = rig.transmittance_to_lights(pts)[0]
+    v = Lp - pts
+    dist = np.linalg.norm(v, axis=1)
+    steps = 4000
+    tau = np.zeros(len(pts))
+    for k in range(steps):
+        tau += dens(pts + ((k + 0.5) / steps) * v)
+    Te = np.exp(-tau * dist / steps)
+    err = np.abs(T - Te)
+    assert err.max() < 0.02 and np.sqrt(np.mean(err ** 2)) < 0.004
+
+
+# ---------------------------------------------------------------------- ambient
+def test_ambient_and_occlusion():
+    dens, b = soft_ellipsoid()
+    amb = {"type": "ambient", "color": [0.2, 0.3, 0.4], "occlusion": False}
+    rig = LightRig([amb], dens, b, {})
+    np.testing.assert_allclose(rig.inscatter(np.zeros((1, 3)), np.array([[1.0, 0, 0]])), [[0.2, 0.3, 0.4]])
+    occ = LightRig([dict(amb, occlusion=True)], dens, b, {"tolerance": 0.02})
+    top, bottom = occ.inscatter(np.array([[0, 0, 1.5], [0, 0, -0.95]]), np.array([[1.0, 0, 0]] * 2))
+    np.testing.assert_allclose(top, [0.2, 0.3, 0.4])
+    T = exact_transmittance(dens, np.array([[0, 0, -0.95]]), np.array([0, 0, -1.0]))[0]
+    np.testing.assert_allclose(bottom, T * np.array([0.2, 0.3, 0.4]), rtol=0.02)
+
+
+def test_multiple_scattering_octaves():
+    dens, b = soft_ellipsoid()
+    x = np.array([[0.0, 0.0, 0.0]])
+    ray = np.array([[1.0, 0.0, 0.0]])
+    one = LightRig([SUN], dens, b, {"tolerance": 0.02})
+    off = LightRig([SUN], dens, b, {"tolerance": 0.02, "multiple_scattering": {"octaves": 1}})
+    ms = LightRig([SUN], dens, b, {"tolerance": 0.02,
+                                   "multiple_scattering": {"octaves": 3, "a": 0.5, "b": 0.6, "c": 0.4}})
+    s1 = one.inscatter(x, ray, 0.5)[0, 0]
+    assert off.inscatter(x, ray, 0.5)[0, 0] == s1
+    T = one.transmittance_to_lights(x)[0][0]
+    want = sum(0.6 ** k * hg(0.0, 0.5 * 0.4 ** k) * T ** (0.5 ** k) for k in range(3))
+    assert ms.inscatter(x, ray, 0.5)[0, 0] == pytest.approx(want, rel=1e-6)
+
+
+# ----------------------------------------------------------------------- surfaces
+def test_phong_hand_computed():
+    l_travel = np.array([0.0, -0.6, -0.8])
+    rig = LightRig([{"type": "ambient", "color": [0.1, 0.1, 0.1], "occlusion": False},
+                    dict(SUN, direction=l_travel.tolist(), irradiance=math.pi, color=[1.0, 0.5, 0.25])],
+                   None, None, {})
+    mat = {"type": "surface", "shading": "phong", "color": [0.8, 0.6, 0.4],
+           "ambient": 0.5, "diffuse": 0.7, "specular": 0.3, "shininess": 10.0}
+    n = np.array([[0.0, 0.0, 1.0]])
+    view = np.array([[0.0, -0.6, -0.8]])     # camera ray travels with the light: we see the mirror lobe's back
+    got = rig.shade_surface(np.zeros((1, 3)), n, view, mat)[0]
+    l = np.array([0.0, 0.6, 0.8])            # toward the light
+    ndl = 0.8
+    r = 2 * ndl * n[0] - l                   # (0, -0.6, 0.8)
+    v = np.array([0.0, 0.6, 0.8])
+    rv = max(r @ v, 0.0)                     # 0.28
+    col = np.array([0.8, 0.6, 0.4])
+    E = np.array([1.0, 0.5, 0.25]) * math.pi
+    want = 0.5 * col * 0.1 + E / math.pi * (0.7 * col * ndl + 0.3 * rv ** 10)
+    np.testing.assert_allclose(got, want, rtol=1e-12)
+    # mirror direction: view along r reversed
+    got2 = rig.shade_surface(np.zeros((1, 3)), n, np.array([[0.0, 0.6, -0.8]]), mat)[0]
+    want2 = 0.5 * col * 0.1 + E / math.pi * (0.7 * col * ndl + 0.3 * 1.0)
+    np.testing.assert_allclose(got2, want2, rtol=1e-12)
+    # back-facing normal is flipped toward the eye; a light behind the surface adds nothing
+    got3 = rig.shade_surface(np.zeros((1, 3)), -n, view, mat)[0]
+    np.testing.assert_allclose(got3, want, rtol=1e-12)
+    flat = rig.shade_surface(np.zeros((1, 3)), n, view, dict(mat, shading="flat"))[0]
+    np.testing.assert_allclose(flat, col)
+
+
+def test_surface_in_cloud_shadow():
+    dens, b = soft_ellipsoid()
+    rig = LightRig([SUN], dens, b, {"tolerance": 0.02})
+    mat = {"shading": "phong", "color": [1, 1, 1], "ambient": 0, "diffuse": 1, "specular": 0, "shininess": 1}
+    pts = np.array([[0.0, 0.0, -1.5], [3.0, 0.0, -1.5]])
+    L = rig.shade_surface(pts, np.array([[0, 0, 1.0]] * 2), np.array([[0, 0, -1.0]] * 2), mat)[:, 0]
+    T = exact_transmittance(dens, pts[:1], np.array([0, 0, -1.0]))[0]
+    assert L[1] == pytest.approx(1 / math.pi)
+    assert L[0] == pytest.approx(T / math.pi, rel=0.01)
+
+
+def test_ramp_color():
+    spec = {"ramp": [[0.0, [0, 0, 0]], [0.5, [1, 0, 0]], [1.0, [1, 1, 1]]]}
+    np.testing.assert_allclose(ramp_color(spec, np.array([0.25, 0.75, 2.0])),
+                               [[0.5, 0, 0], [1, 0.5, 0.5], [1, 1, 1]])
+    np.testing.assert_allclose(ramp_color([0.1, 0.2, 0.3], np.zeros(2)), [[0.1, 0.2, 0.3]] * 2)
