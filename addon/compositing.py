@@ -54,7 +54,7 @@ def sync_base(scene):
 
 def _tree(scene):
     """The compositor node tree of a scene (Blender 5: a node group datablock)."""
-    if hasattr(bpy.types.Scene, "compositing_node_group"):
+    if "compositing_node_group" in bpy.types.Scene.bl_rna.properties:
         ng = scene.compositing_node_group
         if ng is None:
             ng = bpy.data.node_groups.new(f"{scene.name} Compositing", "CompositorNodeTree")
