@@ -19,6 +19,8 @@ def composite(atm, o, d, D, surface, sigma=0.0):
     ({"type": "linear", "start": 2.0, "end": 12.0}, 0.4),
     ({"type": "exp", "density": 0.15}, np.exp(-0.15 * 8.0)),
     ({"type": "exp2", "density": 0.15}, np.exp(-(0.15 * 8.0) ** 2)),
+    ({"type": "exp", "density": 0.15, "start": 3.0}, np.exp(-0.15 * 5.0)),
+    ({"type": "exp2", "density": 0.15, "start": 3.0}, np.exp(-(0.15 * 5.0) ** 2)),
 ])
 def test_fog_in_front_of_surface(fog, expected_f):
     col = np.array([0.3, 0.5, 0.9])
@@ -133,8 +135,8 @@ def brute_interval(atm, o, d, s0, s1, sigma, layers, fog, m=20001):
     br = [s0, s1]
     if layers is not None and d[2] != 0:
         br += [(la["altitude"] - o[2]) / d[2] for la in layers]
-    if fog is not None and fog["type"] == "linear":
-        br += [fog["start"], fog["end"]]
+    if fog is not None:
+        br += [fog.get("start", 0.0), fog.get("end", 100.0)]
     br = np.unique(np.clip(br, s0, s1))
     i1, i2 = 0.0, np.zeros(3)
     for a, b in zip(br[:-1], br[1:]):
@@ -156,12 +158,13 @@ def _simpson_piece(atm, o, d, a0, b0, s0, sigma, layers, fog, m):
     rate = np.zeros(m)
     if fog is not None:
         rho = fog.get("density", 0.0)
+        x = np.maximum(s - fog.get("start", 0.0), 0.0)
         if fog["type"] == "exp":
-            ff = np.exp(-rho * s)
-            rate = rho * ff
+            ff = np.exp(-rho * x)
+            rate = np.where(x > 0, rho * ff, 0.0)
         elif fog["type"] == "exp2":
-            ff = np.exp(-(rho * s) ** 2)
-            rate = 2 * rho * rho * s * ff
+            ff = np.exp(-(rho * x) ** 2)
+            rate = 2 * rho * rho * x * ff
         else:
             a, b = fog["start"], fog["end"]
             ff = np.clip((b - s) / (b - a), 0, 1)
@@ -184,6 +187,8 @@ def _simpson_piece(atm, o, d, a0, b0, s0, sigma, layers, fog, m):
     None,
     {"type": "exp", "color": [0.5, 0.6, 0.7], "density": 0.2},
     {"type": "exp2", "color": [0.5, 0.6, 0.7], "density": 0.2},
+    {"type": "exp", "color": [0.5, 0.6, 0.7], "density": 0.3, "start": 2.5},
+    {"type": "exp2", "color": [0.5, 0.6, 0.7], "density": 0.3, "start": 2.5},
     {"type": "linear", "color": [0.5, 0.6, 0.7], "start": 1.0, "end": 6.0},
 ])
 @pytest.mark.parametrize("with_layers", [False, True])

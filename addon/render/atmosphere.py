@@ -15,8 +15,8 @@ from elementary intervals of constant cloud extinction ``sigma`` and source ``j`
 Fog (``d`` = distance from the eye)::
 
     linear: f = clamp((end - d) / (end - start), 0, 1)     start == end: f = 1 for d < start, else 0
-    exp:    f = exp(-density * d)
-    exp2:   f = exp(-(density * d)**2)
+    exp:    f = exp(-density * max(d - start, 0))
+    exp2:   f = exp(-(density * max(d - start, 0))**2)      (start defaults to 0)
     in-scatter g_fog = -f'(d) * fog_color   (a Dirac step of fog_color at d = start when start == end)
 
 Layers: ``[{altitude, color, attenuation}, ...]`` with non-decreasing world-z altitudes; between
@@ -90,12 +90,12 @@ class Atmosphere:
         if fog is None:
             return np.ones_like(s)
         t, rho = fog["type"], fog["density"]
+        a, b = fog["start"], fog["end"]
         with np.errstate(over="ignore", invalid="ignore"):
             if t == "exp":
-                return np.exp(-rho * s)
+                return np.exp(-rho * np.maximum(s - a, 0.0))
             if t == "exp2":
-                return np.exp(-np.square(rho * s))
-        a, b = fog["start"], fog["end"]
+                return np.exp(-np.square(rho * np.maximum(s - a, 0.0)))
         if b > a:
             return np.clip((b - s) / (b - a), 0.0, 1.0)
         return np.where(s < a, 1.0, 0.0)
@@ -106,11 +106,11 @@ class Atmosphere:
         if fog is None:
             return np.zeros_like(s)
         t, rho = fog["type"], fog["density"]
-        if t == "exp":
-            return rho * f
-        if t == "exp2":
-            return 2.0 * rho * rho * s * f
         a, b = fog["start"], fog["end"]
+        if t == "exp":
+            return np.where(s > a, rho * f, 0.0)
+        if t == "exp2":
+            return 2.0 * rho * rho * np.maximum(s - a, 0.0) * f
         if b > a:
             return np.where((s > a) & (s < b), 1.0 / (b - a), 0.0)
         return np.zeros_like(s)
@@ -121,7 +121,8 @@ class Atmosphere:
         if fog is None or fog["type"] == "linear":
             return np.zeros_like(s)
         rho = fog["density"]
-        return rho * s if fog["type"] == "exp" else np.square(rho * s)
+        x = rho * np.maximum(s - fog["start"], 0.0)
+        return x if fog["type"] == "exp" else np.square(x)
 
     # --------------------------------------------------------------- layers
     def _layer_ac(self, j, z):
@@ -227,9 +228,15 @@ class Atmosphere:
             return _expint(sigma, length), np.zeros((n, 3))
         fog = self.fog
         if not self.has_layers and fog["type"] == "exp":
-            rho = fog["density"]
-            i1 = np.exp(-rho * s0) * _expint(rho + sigma, length)
-            return i1, (rho * i1)[:, None] * fog["color"][None, :]
+            # exact: f = 1 before start, exp(-rho (s - start)) after
+            rho, a = fog["density"], fog["start"]
+            s1c = s0 + length
+            sb = np.clip(a, s0, s1c)
+            i1a = _expint(sigma, sb - s0)
+            with np.errstate(over="ignore", invalid="ignore"):
+                i1b = np.exp(-sigma * (sb - s0) - rho * (sb - a)) * _expint(rho + sigma, s1c - sb)
+            i1b = np.where(s1c > sb, i1b, 0.0)
+            return i1a + i1b, (rho * i1b)[:, None] * fog["color"][None, :]
         return self._interval_quadrature(o, d, s0, np.maximum(s1, s0), sigma)
 
     # ------------------------------------------------------------ quadrature
@@ -239,7 +246,7 @@ class Atmosphere:
         s1e = np.minimum(s1, s0 + _FAR)
         fog = self.fog
         extra = None
-        if fog is not None and fog["type"] == "linear":
+        if fog is not None:
             extra = np.broadcast_to(np.array([fog["start"], fog["end"]]), (n, 2))
         p = self._pieces(oz, dz, s0, s1e, extra)
         pa, pb = p[:, :-1], p[:, 1:]

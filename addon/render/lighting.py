@@ -196,16 +196,20 @@ class _Grid:
 class DirectionalGrid(_Grid):
     """Sun-aligned optical-depth grid over a box, for light travelling along `direction`."""
 
-    def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None):
+    def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.u, self.v, self.w = _frame(direction)
         R = np.stack([self.u, self.v, self.w])               # world -> frame
         c = _corners(lo, hi) @ R.T
         cmin, cmax = c.min(0), c.max(0)
         h = np.array([h_across, h_across, h_along], dtype=np.float64)
+        for _ in range(200):
+            n = np.maximum(np.ceil((cmax - cmin + 2 * h) / h).astype(int) + 1, 2)
+            if float(np.prod(n.astype(float))) <= max_nodes:
+                break
+            h = h * 1.1
         cmin = cmin - h                                       # one empty cell of padding each side
         cmax = cmax + h
-        n = np.maximum(np.ceil((cmax - cmin) / h).astype(int) + 1, 2)
         self.shape = tuple(int(x) for x in n)
         self.h = h
         self.origin = cmin
@@ -227,7 +231,7 @@ class PerspectiveGrid(_Grid):
     """Optical depth from a point light on a frustum grid: X = L + d (w + a u + b v)."""
 
     def __init__(self, density, bounds, light, axis, arange, brange, drange, h_across, h_along,
-                 opaque=None, cancel=None):
+                 opaque=None, cancel=None, max_nodes=6e6):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.L = np.asarray(light, dtype=np.float64)
         self.u, self.v, self.w = _frame(axis)
@@ -235,12 +239,17 @@ class PerspectiveGrid(_Grid):
         d0, d1 = drange
         d0 = max(d0 - h_along, 0.0)
         d1 = d1 + h_along
-        da = h_across / max(d1, 1e-12)
-        a0, a1 = arange[0] - da, arange[1] + da
-        b0, b1 = brange[0] - da, brange[1] + da
-        na = max(int(math.ceil((a1 - a0) / da)) + 1, 2)
-        nb = max(int(math.ceil((b1 - b0) / da)) + 1, 2)
-        nd = max(int(math.ceil((d1 - d0) / h_along)) + 1, 2)
+        # angular spacing: h_across at the middle depth of the volumes
+        da = h_across / max(0.5 * (d0 + d1), 1e-12)
+        for _ in range(200):
+            a0, a1 = arange[0] - da, arange[1] + da
+            b0, b1 = brange[0] - da, brange[1] + da
+            na = max(int(math.ceil((a1 - a0) / da)) + 1, 2)
+            nb = max(int(math.ceil((b1 - b0) / da)) + 1, 2)
+            nd = max(int(math.ceil((d1 - d0) / h_along)) + 1, 2)
+            if na * nb * nd <= max_nodes:
+                break
+            da, h_along = da * 1.1, h_along * 1.1
         self.shape = (na, nb, nd)
         self.origin = np.array([a0, b0, d0])
         self.h = np.array([(a1 - a0) / (na - 1), (b1 - b0) / (nb - 1), (d1 - d0) / (nd - 1)])
@@ -277,7 +286,7 @@ class PerspectiveGrid(_Grid):
 class _PointShadow:
     """Point-light optical depth: one frustum, or a cube map of six when the light is near/inside."""
 
-    def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None):
+    def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         L = np.asarray(light, dtype=np.float64)
         corners = _corners(lo, hi) - L
@@ -292,7 +301,7 @@ class _PointShadow:
                 if max(np.abs(a).max(), np.abs(b).max()) <= 1.5:
                     self.grids = [PerspectiveGrid(density, bounds, L, w, (a.min(), a.max()),
                                                   (b.min(), b.max()), (p[:, 2].min(), p[:, 2].max()),
-                                                  h_across, h_along, opaque, cancel)]
+                                                  h_across, h_along, opaque, cancel, max_nodes)]
                     return
         # cube map: face (axis, sign); a, b in [-1, 1]
         self.faces = []
@@ -304,7 +313,7 @@ class _PointShadow:
                 axis = np.zeros(3)
                 axis[ax] = sign
                 g = PerspectiveGrid(density, bounds, L, axis, (-1.0, 1.0), (-1.0, 1.0), (0.0, dmax),
-                                    h_across, h_along, opaque, cancel)
+                                    h_across, h_along, opaque, cancel, max_nodes / 3)
                 self.faces.append((ax, sign, g))
         self.L = L
 
@@ -352,6 +361,7 @@ class LightRig:
         n_oct = int(ms.get("octaves", 1) or 1)
         a, b, c = (float(ms.get(k, 0.5)) for k in ("a", "b", "c"))
         self.octaves = [(a ** k, b ** k, c ** k) for k in range(max(n_oct, 1))]
+        self.max_nodes = float(q.get("light_grid_nodes", 6e6))
         self.has_volume = bounds_world is not None and density is not None
         if self.has_volume:
             lo, hi = (np.asarray(x, dtype=np.float64) for x in bounds_world)
@@ -389,7 +399,8 @@ class LightRig:
                     u, v, _ = _frame(d)
                     for r, phi, wgt in rule:
                         dd = d * math.cos(r) + math.sin(r) * (math.cos(phi) * u + math.sin(phi) * v)
-                        g = DirectionalGrid(density, self.bounds, dd, self.h_across, self.h_along, opaque, cancel)
+                        g = DirectionalGrid(density, self.bounds, dd, self.h_across, self.h_along, opaque, cancel,
+                                            self.max_nodes)
                         e["grids"].append((wgt, g))
                         nodes += int(np.prod(g.shape))
                         evaluated += g.evaluated
@@ -401,7 +412,7 @@ class LightRig:
                      "radius": float(li.get("radius", 0.0)), "shadow": None}
                 if self.has_volume:
                     e["shadow"] = _PointShadow(density, self.bounds, e["pos"], self.h_across, self.h_along,
-                                               opaque, cancel)
+                                               opaque, cancel, self.max_nodes)
                     nodes += e["shadow"].nodes
                     evaluated += e["shadow"].evaluated
                 self.entries.append(e)
@@ -409,7 +420,7 @@ class LightRig:
                 raise ValueError(f"unknown light type {t!r}")
         if np.any(self.ambient_occluded > 0):
             self._ao_grid = DirectionalGrid(density, self.bounds, (0.0, 0.0, -1.0), self.h_across,
-                                            self.h_along, opaque, cancel)
+                                            self.h_along, opaque, cancel, self.max_nodes)
             nodes += int(np.prod(self._ao_grid.shape))
             evaluated += self._ao_grid.evaluated
         self.stats = {"light_grid_nodes": nodes, "light_grid_density_evaluations": evaluated,
