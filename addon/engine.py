@@ -229,13 +229,9 @@ class FunctionalCloudsRenderEngine(bpy.types.RenderEngine):
                               f"{time.perf_counter() - t0:.2f} s")
 
     def _write(self, result, rx, ry, rw, rh, W, H, window, scene):
-        # Blender's result covers the border rectangle in bottom-up pixel coordinates
-        if window is not None and not scene.render.use_crop_to_border:
-            x = rx
-            y = H - (ry + rh)
-        else:
-            x = y = 0
-        res = self.begin_result(x, y, rw, rh)
+        # with a border, Blender's render result is the border rectangle (placed into the
+        # full frame by Blender itself unless Crop is on): always write it from (0, 0)
+        res = self.begin_result(0, 0, rw, rh)
         layer = res.layers[0]
         rgba = np.ascontiguousarray(np.flipud(result.rgba), dtype=np.float32)
         depth = np.ascontiguousarray(np.flipud(result.depth), dtype=np.float32)

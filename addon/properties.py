@@ -279,6 +279,35 @@ class FCLOUDS_PG_scene(bpy.types.PropertyGroup):
                     "hides the cloud behind it")
 
 
+def _tag(self, context):
+    """Tag the owning ID for the depsgraph: property sets from Python do not do it themselves
+    (evaluated copies would keep stale values and the proxy handler would not run)."""
+    try:
+        self.id_data.update_tag()
+    except (AttributeError, ReferenceError, TypeError):
+        pass
+
+
+def _chain(first):
+    def update(self, context):
+        first(self, context)
+        _tag(self, context)
+    return update
+
+
+def _add_tagging(cls):
+    for name, deferred in cls.__annotations__.items():
+        kw = getattr(deferred, "keywords", None)
+        if kw is None or deferred.function in (PointerProperty, CollectionProperty):
+            continue
+        if "options" in kw and "HIDDEN" in kw["options"]:
+            continue
+        kw["update"] = _chain(kw["update"]) if "update" in kw else _tag
+
+
+for _cls in (FCLOUDS_PG_object, FCLOUDS_PG_layer, FCLOUDS_PG_scene):
+    _add_tagging(_cls)
+
 classes = (FCLOUDS_PG_object, FCLOUDS_PG_layer, FCLOUDS_PG_scene)
 _register, _unregister = bpy.utils.register_classes_factory(classes)
 

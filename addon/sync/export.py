@@ -337,7 +337,11 @@ def lights_list(depsgraph, scene, background, problems):
             n = np.linalg.norm(z)
             if not problems.check(n > 0, f"{label}: zero-scaled sun has no direction"):
                 continue
-            out.append({"type": "sun", "direction": [float(v) for v in -z / n],
+            direction = [float(v) for v in -z / n]
+            rt = _roundtrip(ob)
+            if rt.get("direction_key") == direction and "direction_value" in rt:
+                direction = rt["direction_value"]
+            out.append({"type": "sun", "direction": direction,
                         "color": _vec(li.color), "irradiance": float(li.energy),
                         "angle": float(min(li.angle, math.pi - 1e-6))})
         elif li.type == "POINT":

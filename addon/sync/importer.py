@@ -199,6 +199,12 @@ def build_lights(lights, scene, collection):
         ob = bpy.data.objects.new(ld.name, ld)
         collection.objects.link(ob)
         ob.matrix_world = _matrix(M.tolist())
+        if li["type"] == "sun":
+            bpy.context.view_layer.update()
+            z = ex._np(ob.matrix_world)[:3, 2]
+            ob.fclouds.roundtrip = json.dumps({
+                "direction_key": [float(v) for v in -z / np.linalg.norm(z)],
+                "direction_value": [float(v) for v in li["direction"]]})
         made.append(ob)
     return made
 

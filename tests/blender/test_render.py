@@ -1,0 +1,42 @@
+"""Rendering through the FUNCTIONAL_CLOUDS engine (subprocess scenario)."""
+import pytest
+
+
+@pytest.fixture
+def render_result(scenario):
+    return scenario("render")
+
+
+def test_passes_match_standalone_render(render_result):
+    r = render_result
+    assert {"ViewLayer.Combined.R", "ViewLayer.Combined.A", "ViewLayer.Depth.Z",
+            "ViewLayer.CloudTransmittance.X"} <= set(r["channels"])
+    assert r["shape"] == [32, 48, 4]
+    assert r["alpha_max"] > 0.5 and r["alpha_min"] == 0.0     # a cloud on an empty film
+    tol = r["tolerance"]
+    # the engine renders the very dict the exporter writes: per-pixel agreement
+    assert r["rgba_max_diff"] <= tol
+    assert r["trans_max_diff"] <= tol
+    assert r["depth_max_diff"] <= 1e-3
+    assert r["depth_empty_ok"]
+    assert r["trans_alpha"] < 1e-5                          # T = 1 - alpha (film transparent)
+    assert r["row_coverage_engine"] == pytest.approx(r["row_coverage_render"], abs=0.05)
+
+
+def test_resolution_percentage_and_border(render_result):
+    r = render_result
+    assert r["half_shape"] == [16, 24]
+    assert r["crop_shape"] == [16, 24] and r["crop_diff"] < 0.05
+    assert r["border_shape"] == [32, 48]
+    assert r["border_inside_diff"] < 0.05 and r["border_outside_max"] == 0.0
+
+
+def test_cancel(render_result):
+    assert render_result["cancel"] == "RenderCancelled"
+    assert render_result["cancel_seconds"] < 1.0
+
+
+def test_export_import_export_identical(render_result):
+    r = render_result
+    assert r["d1_quadric_perts"] >= 1          # a rotated perturbation exports as a quadric
+    assert r["roundtrip_identical"], r.get("roundtrip_diff_keys")
