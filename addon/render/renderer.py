@@ -1,10 +1,16 @@
 """render_scene: the seed's pipeline, from a normalized scene description to image arrays.
 
-1. compile the objects (objects.py) and the camera (camera.py);
+1. compile the objects (objects.py), the camera (camera.py), the lights' transmittance
+   (lighting.py) and the atmosphere (atmosphere.py);
 2. recursive object-space subdivision with perspective (subdivision.py): leaf cells, each with the
    objects it may contain and their live perturbations;
-3. per batch of screen tiles, front to back in waves of leaf cells: along-ray refinement and exact
-   compositing (zscan.py); rays whose transmittance fell below epsilon stop.
+3. per batch of screen tiles: opaque surfaces' first hits, then the Z-scan of the volumes front to
+   back (zscan.py), either
+   * exact: when every volume is homogeneous with a hard edge and the light is ambient, F is
+     refined along each ray and every piece is integrated in closed form; or
+   * marched: otherwise, each ray steps through its leaf cells at the step the tolerance asks for,
+     evaluating F only in cells that are not entirely inside, with boundary crossings of hard edges
+     located inside each step; rays whose transmittance fell below epsilon stop.
 """
 
 import math
@@ -12,6 +18,7 @@ import time
 
 import numpy as np
 
+from .atmosphere import Atmosphere
 from .camera import Camera
 from .errors import RenderCancelled
 from .objects import compile_scene
@@ -20,6 +27,7 @@ from . import zscan
 
 RAYS_PER_BATCH = 16384
 LEAVES_PER_WAVE = 2
+STEPS_PER_PASS = 8
 
 
 class RenderResult:
@@ -61,28 +69,34 @@ class _Settings:
         self.jitter = bool(r.get("jitter", True))
         self.seed = int(r.get("seed", 0))
         self.leaf = int(r.get("leaf_tile", 8))
+        self.multiple_scattering = r.get("multiple_scattering")
         self.background = np.asarray(scene.get("background", [0, 0, 0]), dtype=np.float64)
         self.film_transparent = bool(scene.get("film_transparent", False))
-        amb = np.zeros(3)
-        for light in scene.get("lights", []) or []:
-            if light["type"] == "ambient":
-                amb += np.asarray(light["color"], dtype=np.float64)
-        self.ambient = amb
+        lights = scene.get("lights", []) or []
+        self.ambient = np.zeros(3)
+        self.lit = False            # lights other than plain ambient: the source varies in space
+        for light in lights:
+            if light["type"] == "ambient" and not light.get("occlusion"):
+                self.ambient += np.asarray(light["color"], dtype=np.float64)
+            else:
+                self.lit = True
         self.steps = [self.object_step(o) for o in cscene.objects]
 
     def object_step(self, obj):
         """World step along rays for one object, from the tolerance.
 
         The step resolves the finest feature the object's density has: its texture grid cells
-        (a quarter of a cell at tolerance 1e-3) and its soft edge band; it scales with
-        sqrt(tolerance / 1e-3) since the midpoint rule's error is quadratic in the step."""
+        (half a cell at tolerance 1e-3), its soft edge band, and the light's variation (a 64th
+        of the object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's error being
+        quadratic in the step."""
         scale = np.linalg.svd(obj.M[:3, :3], compute_uv=False)
-        extent = float(np.min((obj.box[1] - obj.box[0]) * 1.0)) * float(scale.min())
+        ext = (obj.box[1] - obj.box[0]) * float(scale.min())
+        extent = float(np.min(ext))
         extent = extent if np.isfinite(extent) and extent > 0 else 1.0
         feat = extent / 32.0
         if obj.texture is not None:
             feat = min(feat, 0.5 * obj.texture.cell_size * float(scale.min()))
-        if obj.edge > 0:
+        if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
@@ -111,101 +125,249 @@ def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
     return pix, sidx, x, y, start, count
 
 
-def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, height=None):
-    """Render a normalized scene description. See docs/architecture.md."""
-    t_start = time.perf_counter()
-    cam_spec = scene["camera"]
-    camera = Camera(cam_spec, width, height)
-    cscene = compile_scene(scene, base_dir)
-    st = _Settings(scene, cscene, camera)
-    stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
-                 perturbations_pruned=0, leaves=0, terminated_rays=0)
-    W, H = camera.width, camera.height
-    npx = W * H
-    rgb_acc = np.zeros((npx, 3))
-    T_acc = np.zeros(npx)
-    depth_acc = np.full(npx, np.inf)
+def _ranges(starts, ends):
+    """Concatenation of the index ranges [starts[i], ends[i])."""
+    cnt = ends - starts
+    return np.repeat(starts - (np.cumsum(cnt) - cnt), cnt) + np.arange(cnt.sum())
 
-    def check_cancel():
-        if cancel is not None and cancel():
+
+def _segment_rays(cell, tile_of_leaf, tile0, rstart, rcount):
+    """(ray, cell) items: every ray of each cell's tile."""
+    tl = tile_of_leaf[cell] - tile0
+    cnt = rcount[tl]
+    r = np.repeat(rstart[tl], cnt) + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
+    return r, np.repeat(np.arange(len(cell)), cnt)
+
+
+class _Renderer:
+    def __init__(self, scene, base_dir, progress, cancel, width, height, occluder_depth):
+        self.t_start = time.perf_counter()
+        self.camera = Camera(scene["camera"], width, height)
+        self.cscene = compile_scene(scene, base_dir)
+        self.st = _Settings(scene, self.cscene, self.camera)
+        self.progress = progress
+        self.cancel = cancel
+        self.stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
+                          perturbations_pruned=0, leaves=0, terminated_rays=0, mode="")
+        self.atm = Atmosphere(scene.get("atmosphere"))
+        self.occluder = None
+        if occluder_depth is not None:
+            occ = np.asarray(occluder_depth, dtype=np.float64)
+            if occ.shape != (self.camera.height, self.camera.width):
+                raise ValueError(f"occluder_depth must have shape {(self.camera.height, self.camera.width)}, "
+                                 f"got {occ.shape}")
+            self.occluder = np.where(np.isfinite(occ) & (occ > 0), occ, np.inf).ravel()
+        self.volumes = [o for o in self.cscene.objects if o.kind == "volume"]
+        self.rig = None
+        need_rig = self.st.lit or any(o.kind == "surface" and o.shading == "phong"
+                                      for o in self.cscene.objects)
+        if need_rig:
+            from .lighting import LightRig
+            vbox = self.cscene.world_box(("volume",))
+            q = {"tolerance": max(self.st.tol, 1e-3) * 10.0,
+                 "multiple_scattering": self.st.multiple_scattering}
+            self.rig = LightRig(scene.get("lights", []), self.cscene.sigma_world if self.volumes else None,
+                                vbox, q,
+                                opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
+                                cancel=cancel)
+            self.stats.update(self.rig.stats)
+        self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
+        self.stats["mode"] = "exact" if self.exact else "marched"
+
+    def check_cancel(self):
+        if self.cancel is not None and self.cancel():
             raise RenderCancelled("render cancelled")
 
-    check_cancel()
-    leaves = subdivide(camera, cscene, leaf=st.leaf, stats=stats)
-    check_cancel()
-    offsets = _subpixel(st.spp)
-
-    # tiles that hold leaves; leaves ordered by tile, then front to back
-    leaf = st.leaf
-    ntx = (W + leaf - 1) // leaf
-    nl = len(leaves.x0)
-    if nl:
-        ltile = (leaves.y0 // leaf) * ntx + (leaves.x0 // leaf)
-        order = np.lexsort((leaves.t0, ltile))
-        ltile_sorted = ltile[order]
-        tiles, tstart, tcount = np.unique(ltile_sorted, return_index=True, return_counts=True)
-        rank_sorted = np.arange(nl) - np.repeat(tstart, tcount)
-        rank = np.empty(nl, dtype=np.int64)
-        rank[order] = rank_sorted
-        tile_of_leaf = np.searchsorted(tiles, ltile)
-        # pairs of each leaf
+    # ------------------------------------------------------------------------------------------
+    def run(self):
+        cam, st = self.camera, self.st
+        self.check_cancel()
+        leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats)
+        self.check_cancel()
+        offsets = _subpixel(st.spp)
+        W, H = cam.width, cam.height
+        npx = W * H
+        rgb_acc = np.zeros((npx, 3))
+        T_acc = np.zeros(npx)
+        depth_acc = np.full(npx, np.inf)
+        leaf = st.leaf
+        ntx = (W + leaf - 1) // leaf
+        nty = (H + leaf - 1) // leaf
+        self.leaves = leaves
+        nl = len(leaves.x0)
+        if nl:
+            ltile = (leaves.y0 // leaf) * ntx + (leaves.x0 // leaf)
+        else:
+            ltile = np.zeros(0, dtype=np.int64)
+        # every tile is rendered (the background and atmosphere need every ray); tiles without
+        # leaves see straight through
+        tiles = np.arange(ntx * nty)
+        self.tile_of_leaf = ltile
+        per_tile = leaf * leaf * st.spp
+        tiles_per_batch = max(1, RAYS_PER_BATCH // per_tile)
+        nb = max(1, (len(tiles) + tiles_per_batch - 1) // tiles_per_batch)
+        leaf_batch = ltile // tiles_per_batch
+        order = np.argsort(leaf_batch, kind="stable")
+        bstart = np.searchsorted(leaf_batch[order], np.arange(nb))
+        bend = np.searchsorted(leaf_batch[order], np.arange(nb), side="right")
         pair_order = np.argsort(leaves.pair_cell, kind="stable")
-    else:
-        tiles = np.zeros(0, dtype=np.int64)
-    per_tile = leaf * leaf * st.spp
-    tiles_per_batch = max(1, RAYS_PER_BATCH // per_tile)
-    nbatches = max(1, (len(tiles) + tiles_per_batch - 1) // tiles_per_batch)
+        pstart = np.searchsorted(leaves.pair_cell[pair_order], np.arange(nl + 1))
+        self.trip_order = np.argsort(leaves.trip_pair, kind="stable")
+        self.tstart = np.searchsorted(leaves.trip_pair[self.trip_order],
+                                      np.arange(len(leaves.pair_cell) + 1))
+        processed = np.zeros(npx, dtype=bool)
+        tile_empty = (not self.st.film_transparent or self.atm.active)
+        for bi in range(nb):
+            self.check_cancel()
+            b_tiles = tiles[bi * tiles_per_batch:(bi + 1) * tiles_per_batch]
+            bleaves = np.sort(order[bstart[bi]:bend[bi]])
+            if len(bleaves) == 0 and not tile_empty:
+                continue
+            tx0 = (b_tiles % ntx) * leaf
+            ty0 = (b_tiles // ntx) * leaf
+            pix, sidx, x, y, rstart, rcount = _tile_rays(cam, tx0, ty0, leaf, st.spp, offsets)
+            origins, dirs = cam.rays(x, y)
+            n = len(pix)
+            self.stats["rays"] += n
+            jit = _hash_uniform(pix * st.spp + sidx, st.seed) if st.jitter else np.full(n, 0.5)
+            film = zscan.Film(origins, dirs, self.atm)
+            t_stop = np.full(n, cam.far)
+            if self.occluder is not None:
+                t_stop = np.minimum(t_stop, self.occluder[pix])
+            bpairs = pair_order[_ranges(pstart[bleaves], pstart[bleaves + 1])]
+            ctx = dict(origins=origins, dirs=dirs, dlen=film.dlen, jit=jit, rstart=rstart,
+                       rcount=rcount, tile0=bi * tiles_per_batch, film=film)
+            hits = self._surface_hits(ctx, bpairs, t_stop)
+            if hits is not None:
+                t_stop = np.minimum(t_stop, hits[0])
+            ctx["t_stop"] = t_stop
+            vpairs = bpairs[np.isin(leaves.pair_obj[bpairs], [o.index for o in self.volumes])] \
+                if self.volumes else bpairs[:0]
+            if len(vpairs):
+                if self.exact:
+                    self._exact_volumes(ctx, bleaves, vpairs)
+                else:
+                    self._marched_volumes(ctx, bleaves, vpairs)
+            if hits is not None:
+                hr = np.nonzero(np.isfinite(hits[0]) & (hits[0] <= t_stop))[0]
+                film.composite(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0),
+                               np.zeros((0, 3)), hr, hits[0][hr], hits[1][hr])
+            if self.occluder is not None:
+                occ = np.nonzero(np.isfinite(t_stop) & (t_stop < cam.far) & ~film.done)[0]
+                film.gap_to(occ, t_stop[occ])
+                film.done[occ] = True          # what lies behind is the host renderer's
+            self.stats["terminated_rays"] += int(np.sum((film.T <= st.eps) & ~film.done))
+            film.finish(cam.far, st.background, st.film_transparent)
+            processed[pix] = True
+            np.add.at(rgb_acc, pix, film.rgb)
+            np.add.at(T_acc, pix, film.T)
+            np.minimum.at(depth_acc, pix, film.depth)
+            if self.progress is not None:
+                self.progress((bi + 1) / nb)
+        T_acc[~processed] = st.spp        # tiles with nothing in them, on transparent film
+        rgb = rgb_acc / st.spp
+        T = T_acc / st.spp
+        alpha = 1.0 - T
+        rgba = np.concatenate([rgb, alpha[:, None]], axis=1).reshape(H, W, 4).astype(np.float32)
+        depth = np.where(np.isfinite(depth_acc), depth_acc, 1e10).reshape(H, W).astype(np.float32)
+        self.stats["seconds"] = time.perf_counter() - self.t_start
+        if self.progress is not None:
+            self.progress(1.0)
+        return RenderResult(rgba, depth, T.reshape(H, W).astype(np.float32), self.stats)
 
-    rays_done_mask = np.zeros(npx, dtype=bool)
-    for bi in range(nbatches):
-        check_cancel()
-        btiles = tiles[bi * tiles_per_batch:(bi + 1) * tiles_per_batch]
-        if len(btiles) == 0:
-            break
-        tx0 = (btiles % ntx) * leaf
-        ty0 = (btiles // ntx) * leaf
-        pix, sidx, x, y, rstart, rcount = _tile_rays(camera, tx0, ty0, leaf, st.spp, offsets)
-        origins, dirs = camera.rays(x, y)
-        dlen = np.linalg.norm(dirs, axis=1)
-        n = len(pix)
-        stats["rays"] += n
-        jit = _hash_uniform(pix * st.spp + sidx, st.seed) if st.jitter else np.full(n, 0.5)
-        film = zscan.Film(n, dlen)
-        # leaves of this batch
-        in_batch = np.isin(tile_of_leaf, np.arange(bi * tiles_per_batch,
-                                                   bi * tiles_per_batch + len(btiles)))
-        bleaves = np.nonzero(in_batch)[0]
-        btile_local = tile_of_leaf[bleaves] - bi * tiles_per_batch
-        # pairs and perturbations of the batch's leaves
-        pmask = in_batch[leaves.pair_cell]
-        bpairs = np.nonzero(pmask)[0]
-        coeffs = {}
-        for oi in np.unique(leaves.pair_obj[bpairs]):
-            obj = cscene.objects[oi]
-            tsel = np.isin(leaves.trip_pair, bpairs[leaves.pair_obj[bpairs] == oi])
-            perts = np.unique(leaves.trip_pert[tsel]) if obj.npert else np.zeros(0, np.int64)
-            coeffs[oi] = zscan.RayCoefficients(obj, origins, dirs, perts)
-        max_rank = int(rank[bleaves].max()) + 1 if len(bleaves) else 0
+    # ------------------------------------------------------------------------------------------
+    def _coefficients(self, ctx, pairs, oi):
+        """Ray coefficients of object oi for the rays of a batch, with its live perturbations."""
+        obj = self.cscene.objects[oi]
+        L = self.leaves
+        if obj.npert:
+            op = pairs[L.pair_obj[pairs] == oi]
+            tsel = self.trip_order[_ranges(self.tstart[op], self.tstart[op + 1])]
+            perts = np.unique(L.trip_pert[tsel])
+        else:
+            perts = np.zeros(0, np.int64)
+        return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts)
+
+    def _items(self, ctx, pairs, t_stop=None):
+        L = self.leaves
+        cell = L.pair_cell[pairs]
+        r, k = _segment_rays(cell, self.tile_of_leaf, ctx["tile0"], ctx["rstart"], ctx["rcount"])
+        ta, tb = L.t0[cell][k], L.t1[cell][k]
+        if t_stop is not None:
+            tb = np.minimum(tb, t_stop[r])
+        return r, ta, tb
+
+    def _surface_hits(self, ctx, bpairs, t_stop):
+        """First opaque hit (depth, radiance) per ray of the batch, or None without surfaces."""
+        L = self.leaves
+        surf = [o for o in self.cscene.surfaces]
+        if not surf:
+            return None
+        n = len(ctx["origins"])
+        best_t = np.full(n, np.inf)
+        best_c = np.zeros((n, 3))
+        for obj in surf:
+            pairs = bpairs[L.pair_obj[bpairs] == obj.index]
+            if len(pairs) == 0:
+                continue
+            rc = self._coefficients(ctx, pairs, obj.index)
+            r, ta, tb = self._items(ctx, pairs, t_stop)
+            ta = np.maximum(ta, rc.clip0[r])
+            tb = np.minimum(tb, rc.clip1[r])
+            ok = tb > ta
+            r, ta, tb = r[ok], ta[ok], tb[ok]
+            if len(r) == 0:
+                continue
+            parts = zscan.refine(rc, obj, r, ta - rc.tm[r], tb - rc.tm[r], ctx["dlen"],
+                                 self.st.steps[obj.index], False, ctx["jit"], self.stats)
+            th = np.full(n, np.inf)
+            for (pr, u0, _u1, _s, _us) in parts:
+                np.minimum.at(th, pr, u0 + rc.tm[pr])
+            hit = np.nonzero(th < best_t)[0]
+            if len(hit) == 0:
+                continue
+            pw = ctx["origins"][hit] + th[hit, None] * ctx["dirs"][hit]
+            po = obj.to_object(pw)
+            tex = obj.texture_value(po)
+            tval = tex.astype(np.float64) if tex is not None else np.ones(len(hit))
+            col = obj.color(tval) if callable(obj.color) else np.broadcast_to(obj.color, (len(hit), 3))
+            if obj.shading == "phong" and self.rig is not None:
+                g = obj.gradient(po)
+                nw = g @ obj.Minv[:3, :3]
+                col = self.rig.shade_surface(pw, nw, ctx["dirs"][hit], obj.material, color=col)
+            best_t[hit] = th[hit]
+            best_c[hit] = col
+        return best_t, best_c
+
+    # exact Z-scan --------------------------------------------------------------------------------
+    def _exact_volumes(self, ctx, bleaves, vpairs):
+        """Waves of leaves front to back; F refined along rays, pieces integrated in closed form."""
+        L, st, film = self.leaves, self.st, ctx["film"]
+        coeffs = {oi: self._coefficients(ctx, vpairs, oi) for oi in np.unique(L.pair_obj[vpairs])}
+        # rank of each leaf within its tile, front to back
+        lt = self.tile_of_leaf[bleaves]
+        order = np.lexsort((L.t0[bleaves], lt))
+        ranked = bleaves[order]
+        first = np.ones(len(ranked), dtype=bool)
+        first[1:] = lt[order][1:] != lt[order][:-1]
+        start = np.maximum.accumulate(np.where(first, np.arange(len(ranked)), 0))
+        rank = np.empty(len(bleaves), dtype=np.int64)
+        rank[order] = np.arange(len(ranked)) - start
+        rank_of = np.zeros(len(L.x0), dtype=np.int64)
+        rank_of[bleaves] = rank
+        prank = rank_of[L.pair_cell[vpairs]]
+        max_rank = int(rank.max()) + 1 if len(rank) else 0
         for w0 in range(0, max_rank, LEAVES_PER_WAVE):
-            check_cancel()
-            wl = bleaves[(rank[bleaves] >= w0) & (rank[bleaves] < w0 + LEAVES_PER_WAVE)]
+            self.check_cancel()
             alive = ~film.done & (film.T > st.eps)
             if not np.any(alive):
                 break
-            wp = bpairs[np.isin(leaves.pair_cell[bpairs], wl)]
+            wp = vpairs[(prank >= w0) & (prank < w0 + LEAVES_PER_WAVE)]
             pieces = []
-            hits = []
-            for oi in np.unique(leaves.pair_obj[wp]):
-                obj = cscene.objects[oi]
+            for oi in np.unique(L.pair_obj[wp]):
+                obj = self.cscene.objects[oi]
                 rc = coeffs[oi]
-                opairs = wp[leaves.pair_obj[wp] == oi]
-                cell = leaves.pair_cell[opairs]
-                tl = tile_of_leaf[cell] - bi * tiles_per_batch
-                cnt = rcount[tl]
-                r = np.repeat(rstart[tl], cnt) + (np.arange(cnt.sum()) -
-                                                  np.repeat(np.cumsum(cnt) - cnt, cnt))
-                ta = np.repeat(leaves.t0[cell], cnt)
-                tb = np.repeat(leaves.t1[cell], cnt)
+                r, ta, tb = self._items(ctx, wp[L.pair_obj[wp] == oi], ctx["t_stop"])
                 keep = alive[r]
                 r, ta, tb = r[keep], ta[keep], tb[keep]
                 ta = np.maximum(ta, rc.clip0[r])
@@ -214,85 +376,159 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
                 r, ta, tb = r[ok], ta[ok], tb[ok]
                 if len(r) == 0:
                     continue
-                tm = rc.tm[r]
-                sampled = obj.texture is not None and obj.kind == "volume"
-                parts = zscan.refine(rc, obj, r, ta - tm, tb - tm, dlen, st.steps[oi], sampled,
-                                     jit, stats)
-                for (pr, u0, u1, shape, us) in parts:
-                    t0 = u0 + rc.tm[pr]
-                    t1 = u1 + rc.tm[pr]
-                    if obj.kind == "surface":
-                        hp = origins[pr] + t0[:, None] * dirs[pr]
-                        tex = obj.texture_value(obj.to_object(hp)) if obj.texture else None
-                        col = obj.color(tex if tex is not None else np.ones(len(pr))) \
-                            if callable(obj.color) else np.broadcast_to(obj.color, (len(pr), 3))
-                        hits.append((pr, t0, np.asarray(col, dtype=np.float64)))
-                        continue
-                    sigma, j = _volume_source(obj, st, pr, t0, t1, shape, us, rc, origins, dirs,
-                                              stats)
-                    pieces.append((pr, t0, t1, sigma, j))
+                parts = zscan.refine(rc, obj, r, ta - rc.tm[r], tb - rc.tm[r], ctx["dlen"],
+                                     st.steps[oi], False, ctx["jit"], self.stats)
+                for (pr, u0, u1, _shape, _us) in parts:
+                    m = len(pr)
+                    alb = obj.albedo(np.ones(m)) if callable(obj.albedo) else \
+                        np.broadcast_to(obj.albedo, (m, 3))
+                    j = obj.emission[None, :] + alb * (obj.sigma0 * st.ambient)[None, :]
+                    pieces.append((pr, u0 + rc.tm[pr], u1 + rc.tm[pr], np.full(m, obj.sigma0), j))
             if pieces:
-                pr = np.concatenate([p[0] for p in pieces])
-                pa = np.concatenate([p[1] for p in pieces])
-                pb = np.concatenate([p[2] for p in pieces])
-                ps = np.concatenate([p[3] for p in pieces])
-                pj = np.concatenate([p[4] for p in pieces])
+                film.composite(*(np.concatenate([p[k] for p in pieces]) for k in range(5)))
+
+    # marched Z-scan -------------------------------------------------------------------------------
+    def _marched_volumes(self, ctx, bleaves, vpairs):
+        L, st, film = self.leaves, self.st, ctx["film"]
+        vids = np.unique(L.pair_obj[vpairs])
+        vindex = np.full(len(self.cscene.objects), -1, dtype=np.int64)
+        vindex[vids] = np.arange(len(vids))
+        coeffs = {oi: self._coefficients(ctx, vpairs, oi) for oi in vids}
+        # intervals: the batch's leaves with the objects in each, merged along depth where
+        # neighbours hold the same objects in the same state
+        lmap = np.full(len(L.x0), -1, dtype=np.int64)
+        lmap[bleaves] = np.arange(len(bleaves))
+        nb, nv = len(bleaves), len(vids)
+        mask = np.zeros((nb, nv), dtype=bool)
+        full = np.zeros((nb, nv), dtype=bool)
+        pl = lmap[L.pair_cell[vpairs]]
+        pv = vindex[L.pair_obj[vpairs]]
+        mask[pl, pv] = True
+        edge = np.array([self.cscene.objects[o].edge for o in vids])
+        full[pl, pv] = L.pair_hi[vpairs] <= -edge[pv]
+        lt = self.tile_of_leaf[bleaves] - ctx["tile0"]
+        order = np.lexsort((L.t0[bleaves], lt))
+        lt, t0, t1 = lt[order], L.t0[bleaves][order], L.t1[bleaves][order]
+        mask, full = mask[order], full[order]
+        has = mask.any(axis=1)
+        lt, t0, t1, mask, full = lt[has], t0[has], t1[has], mask[has], full[has]
+        same = np.zeros(len(lt), dtype=bool)
+        same[1:] = (lt[1:] == lt[:-1]) & (t0[1:] == t1[:-1]) & np.all(mask[1:] == mask[:-1], 1) \
+            & np.all(full[1:] == full[:-1], 1)
+        grp = np.cumsum(~same) - 1
+        heads = np.nonzero(~same)[0]
+        tails = np.append(heads[1:], len(lt)) - 1
+        e_tile, e_t0, e_t1 = lt[heads], t0[heads], t1[tails]
+        e_mask, e_full = mask[heads], full[heads]
+        steps = np.array([st.steps[o] for o in vids])
+        e_h = np.where(e_mask, steps[None, :], np.inf).min(axis=1)
+        del grp
+        ntiles = len(ctx["rstart"])
+        tfirst = np.searchsorted(e_tile, np.arange(ntiles))
+        tlast = np.searchsorted(e_tile, np.arange(ntiles), side="right")
+        # per ray: its tile's intervals
+        n = len(ctx["origins"])
+        ray_tile = np.repeat(np.arange(ntiles), ctx["rcount"])
+        ptr = tfirst[ray_tile].copy()
+        end = tlast[ray_tile]
+        t_cur = np.full(n, -np.inf)
+        t_stop, dlen, jit = ctx["t_stop"], ctx["dlen"], ctx["jit"]
+        C = STEPS_PER_PASS
+        steps_c = np.arange(C + 1, dtype=np.float64)
+        while True:
+            self.check_cancel()
+            rows = np.nonzero((ptr < end) & ~film.done & (film.T > st.eps))[0]
+            if len(rows) == 0:
+                break
+            e = ptr[rows]
+            a = np.maximum(t_cur[rows], e_t0[e])
+            b = np.minimum(e_t1[e], t_stop[rows])
+            ex = a >= b
+            if np.any(ex):
+                ptr[rows[ex]] += 1
+                rows, e, a, b = rows[~ex], e[~ex], a[~ex], b[~ex]
+                if len(rows) == 0:
+                    continue
+            h_t = e_h[e] / dlen[rows]
+            bnd = np.minimum(a[:, None] + steps_c[None, :] * h_t[:, None], b[:, None])
+            ts = bnd[:, :-1] + jit[rows, None] * (bnd[:, 1:] - bnd[:, :-1])
+            sigma = np.zeros((len(rows), C))
+            j = np.zeros((len(rows), C, 3))
+            for k, oi in enumerate(vids):
+                sel = np.nonzero(e_mask[e, k])[0]
+                if len(sel):
+                    self._sample_object(int(oi), coeffs[oi], rows[sel], e_full[e[sel], k],
+                                        ts[sel], bnd[sel], ctx, sigma, j, sel)
+            film.composite_steps(rows, bnd, sigma, j)
+            t_cur[rows] = bnd[:, -1]
+            ptr[rows[bnd[:, -1] >= b]] += 1
+
+    def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
+        """Extinction and source of one volume at the steps of rows: added into sigma, j."""
+        obj, st = self.cscene.objects[oi], self.st
+        m, C = ts.shape
+        s = np.ones((m, C))
+        part = np.nonzero(~full)[0]
+        if len(part):
+            pr = rows[part]
+            tm = rc.tm[pr][:, None]
+            if obj.edge > 0:
+                Fv = rc.value(pr, ts[part] - tm)
+                s[part] = np.clip(-Fv / obj.edge, 0.0, 1.0)
+                self.stats["samples"] += Fv.size
             else:
-                pr = np.zeros(0, np.int64)
-                pa = pb = ps = np.zeros(0)
-                pj = np.zeros((0, 3))
-            if hits:
-                hr = np.concatenate([h[0] for h in hits])
-                ht = np.concatenate([h[1] for h in hits])
-                hc = np.concatenate([h[2] for h in hits])
-                film.composite(pr, pa, pb, ps, pj, hr, ht, hc)
-            else:
-                film.composite(pr, pa, pb, ps, pj)
-        stats["terminated_rays"] += int(np.sum((film.T <= st.eps) & ~film.done))
-        # accumulate into pixels
-        np.add.at(rgb_acc, pix, film.rgb)
-        np.add.at(T_acc, pix, film.T)
-        np.minimum.at(depth_acc, pix, film.depth)
-        rays_done_mask[pix] = True
-        if progress is not None:
-            progress((bi + 1) / nbatches)
-
-    # pixels no leaf touched see straight through
-    untouched = ~rays_done_mask
-    T_acc[untouched] = st.spp
-    rgb = rgb_acc / st.spp
-    T = T_acc / st.spp
-    if not st.film_transparent:
-        rgb = rgb + T[:, None] * st.background
-    alpha = 1.0 - T
-    rgba = np.concatenate([rgb, alpha[:, None]], axis=1).reshape(H, W, 4).astype(np.float32)
-    depth = np.where(np.isfinite(depth_acc), depth_acc, 1e10).reshape(H, W).astype(np.float32)
-    stats["seconds"] = time.perf_counter() - t_start
-    if progress is not None:
-        progress(1.0)
-    return RenderResult(rgba, depth, T.reshape(H, W).astype(np.float32), stats)
-
-
-def _volume_source(obj, st, pr, t0, t1, shape, us, rc, origins, dirs, stats):
-    """Extinction and source (per world length) of volume pieces.
-
-    sigma = sigma0 s(F) tau(t); j = emission s tau + albedo(t) sigma S, with S the in-scattered
-    radiance (ambient light here: uniform incident radiance, isotropic, unshadowed)."""
-    m = len(pr)
-    if us is None:
-        dens = np.ones(m)
+                # hard edge: F at the step ends, the inside fraction of each step from the
+                # crossing (linear between the ends)
+                Fb = rc.value(pr, bnd[part] - tm)
+                self.stats["samples"] += Fb.size
+                f0, f1 = Fb[:, :-1], Fb[:, 1:]
+                in0, in1 = f0 <= 0, f1 <= 0
+                frac = np.where(in0 & in1, 1.0, 0.0)
+                ci, cc = np.nonzero(in0 != in1)
+                if len(ci):
+                    # the crossing, found by a bracketed root search on F itself
+                    u0 = bnd[part][ci, cc] - tm[ci, 0]
+                    u1 = bnd[part][ci, cc + 1] - tm[ci, 0]
+                    root = zscan._roots(rc, pr[ci], u0, u1, f0[ci, cc], f1[ci, cc], iters=12)
+                    self.stats["samples"] += 12 * len(ci)
+                    w = np.where(u1 > u0, (root - u0) / np.where(u1 > u0, u1 - u0, 1.0), 0.0)
+                    frac[ci, cc] = np.where(in0[ci, cc], w, 1.0 - w)
+                s[part] = np.clip(frac, 0.0, 1.0)
+        if obj.bounds is not None:
+            s *= (ts >= rc.clip0[rows, None]) & (ts <= rc.clip1[rows, None])
+        live = s > 0
+        if not np.any(live):
+            return
+        li, lc = np.nonzero(live)
+        lr = rows[li]
+        tt = ts[li, lc]
+        sv = s[li, lc]
         tex = None
-    else:
-        pts_obj = rc.o[pr] + (us + rc.tm[pr])[:, None] * rc.d[pr]
-        tex = obj.texture_value(pts_obj)
-        stats["samples"] += m
-        dens = np.ones(m) if shape is None else np.asarray(shape, dtype=np.float64)
-        if tex is not None:
-            dens = dens * obj.tau(tex.astype(np.float64))
-    sigma = obj.sigma0 * dens
-    if callable(obj.albedo):
-        alb = obj.albedo(tex if tex is not None else np.ones(m))
-    else:
-        alb = np.broadcast_to(obj.albedo, (m, 3))
-    j = obj.emission[None, :] * dens[:, None] + alb * (sigma[:, None] * st.ambient[None, :])
-    return sigma, j
+        if obj.texture is not None:
+            po = rc.o[lr] + tt[:, None] * rc.d[lr]
+            tex = obj.texture.sample(po).astype(np.float64)
+            sv = sv * obj.tau(tex)
+        self.stats["samples"] += len(lr)
+        sg = obj.sigma0 * sv
+        q = len(lr)
+        if callable(obj.albedo):
+            alb = obj.albedo(tex if tex is not None else np.ones(q))
+        else:
+            alb = np.broadcast_to(obj.albedo, (q, 3))
+        if self.rig is not None:
+            pw = ctx["origins"][lr] + tt[:, None] * ctx["dirs"][lr]
+            S = self.rig.inscatter(pw, ctx["film"].udirs[lr], *obj.phase)
+        else:
+            S = np.broadcast_to(st.ambient, (q, 3))
+        ji = obj.emission[None, :] * sv[:, None] + alb * (sg[:, None] * S)
+        sigma[sel[li], lc] += sg
+        j[sel[li], lc] += ji
+
+
+def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, height=None,
+                 occluder_depth=None):
+    """Render a normalized scene description. See docs/architecture.md.
+
+    occluder_depth: optional (H, W) camera depths of opaque geometry rendered elsewhere (e.g. the
+    Blender scene): each ray ends there, so only what lies in front of it is in the result."""
+    return _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth).run()

@@ -33,10 +33,18 @@ def _phi1(tau):
 
 
 class RayCoefficients:
-    """Polynomial coefficients of one object's quadrics along a batch of rays."""
+    """Polynomial coefficients of one object's quadrics along a batch of rays.
 
-    def __init__(self, obj, origins, dirs, perts):
+    Perturbations are pruned per ray: a perturbation whose support (Q_i > 0) the ray does not
+    pierce within [t_lo, t_hi] is dropped for that ray, and every ray keeps only the ones it
+    pierces (padded with zero amplitudes to the batch's largest count), so F along a ray costs
+    only what reaches it."""
+
+    CHUNK = 1 << 21
+
+    def __init__(self, obj, origins, dirs, perts, t_lo=None, t_hi=None):
         Minv = obj.Minv
+        n = len(origins)
         self.o = origins @ Minv[:3, :3].T + Minv[:3, 3]
         self.d = dirs @ Minv[:3, :3].T
         centre = 0.5 * (obj.box[0] + obj.box[1])
@@ -46,15 +54,44 @@ class RayCoefficients:
         p0 = self.o + self.tm[:, None] * self.d
         a, b, c = qd.ray_coefficients(obj.coef[None], p0, self.d)
         self.base = np.stack([a[:, 0], b[:, 0], c[:, 0]], axis=1)
-        self.perts = np.asarray(perts, dtype=np.int64)
-        if len(self.perts):
-            self.A, self.B, self.C = qd.ray_coefficients(obj.pcoef[self.perts], p0, self.d)
-            self.amp = obj.amp[self.perts]
-        else:
-            self.A = self.B = self.C = None
-            self.amp = np.zeros(0)
-        self.pos = np.maximum(self.amp, 0.0)
-        self.neg = np.minimum(self.amp, 0.0)
+        perts = np.asarray(perts, dtype=np.int64)
+        self.K = 0
+        self.A = self.B = self.C = self.amp = None
+        if len(perts):
+            u_lo = (np.full(n, -np.inf) if t_lo is None else t_lo - self.tm)
+            u_hi = (np.full(n, np.inf) if t_hi is None else t_hi - self.tm)
+            step = max(1, self.CHUNK // len(perts))
+            parts = []
+            for s0 in range(0, n, step):
+                sl = slice(s0, min(n, s0 + step))
+                A, B, C = qd.ray_coefficients(obj.pcoef[perts], p0[sl], self.d[sl])
+                amp = np.broadcast_to(obj.amp[perts], A.shape)
+                disc = B * B - 4 * A * C
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    sq = np.sqrt(np.maximum(disc, 0.0))
+                    r1 = (-B + sq) / (2 * A)
+                    r2 = (-B - sq) / (2 * A)
+                lo_r = np.minimum(r1, r2)
+                hi_r = np.maximum(r1, r2)
+                # A < 0: support is [lo_r, hi_r] (empty without real roots); otherwise unbounded
+                touch = np.where(A < 0, (disc > 0) & (hi_r > u_lo[sl, None]) & (lo_r < u_hi[sl, None]),
+                                 ~((A == 0) & (B == 0) & (C <= 0)))
+                touch &= amp != 0
+                k = int(touch.sum(axis=1).max()) if touch.size else 0
+                idx = np.argsort(~touch, axis=1, kind="stable")[:, :k]
+                keep = np.take_along_axis(touch, idx, 1)
+                parts.append((np.take_along_axis(A, idx, 1), np.take_along_axis(B, idx, 1),
+                              np.take_along_axis(C, idx, 1),
+                              np.where(keep, np.take_along_axis(amp, idx, 1), 0.0), k))
+            self.K = max(p[4] for p in parts)
+            if self.K:
+                def pad(x):
+                    return np.pad(x, ((0, 0), (0, self.K - x.shape[1])))
+                self.A = np.concatenate([pad(p[0]) for p in parts])
+                self.B = np.concatenate([pad(p[1]) for p in parts])
+                self.C = np.concatenate([pad(p[2]) for p in parts])
+                self.amp = np.concatenate([pad(p[3]) for p in parts])
+        self.pert_evals_saved = len(perts) - self.K
         # clip box along each ray, in t
         if obj.bounds is not None:
             lo, hi = obj.bounds
@@ -62,8 +99,8 @@ class RayCoefficients:
                 inv = 1.0 / self.d
                 ta = (lo - self.o) * inv
                 tb = (hi - self.o) * inv
-            tmin = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
-            tmax = np.where(np.isnan(ta), np.inf, np.maximum(ta, tb))
+            tmin = np.minimum(ta, tb)
+            tmax = np.maximum(ta, tb)
             # a ray parallel to a slab: inside it or not
             par = self.d == 0
             inside_par = (self.o >= lo) & (self.o <= hi)
@@ -72,27 +109,31 @@ class RayCoefficients:
             self.clip0 = tmin.max(axis=1)
             self.clip1 = tmax.min(axis=1)
         else:
-            self.clip0 = np.full(len(self.o), -np.inf)
-            self.clip1 = np.full(len(self.o), np.inf)
+            self.clip0 = np.full(n, -np.inf)
+            self.clip1 = np.full(n, np.inf)
 
     def chunks(self, n):
-        U = max(1, len(self.perts))
-        step = max(1, MAX_ELEMS // U)
+        step = max(1, MAX_ELEMS // max(1, self.K))
         for s in range(0, n, step):
             yield slice(s, min(n, s + step))
 
     def value(self, r, u):
-        """F at parameters u of rays r."""
-        out = np.empty(len(r))
+        """F at parameters u of rays r (1-D), or of rows r (m,) at u (m, C)."""
+        out = np.empty(u.shape)
         for sl in self.chunks(len(r)):
             rr, uu = r[sl], u[sl]
             bc = self.base[rr]
-            v = (bc[:, 0] * uu + bc[:, 1]) * uu + bc[:, 2]
-            if self.A is not None:
-                uc = uu[:, None]
-                q = (self.A[rr] * uc + self.B[rr]) * uc + self.C[rr]
+            if uu.ndim == 2:
+                bc = bc[:, None, :]
+            v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
+            if self.K:
+                A, B, C, amp = self.A[rr], self.B[rr], self.C[rr], self.amp[rr]
+                if uu.ndim == 2:
+                    A, B, C, amp = A[:, None], B[:, None], C[:, None], amp[:, None]
+                uc = uu[..., None]
+                q = (A * uc + B) * uc + C
                 np.maximum(q, 0.0, out=q)
-                v = v + (q * q * q) @ self.amp
+                v = v + np.einsum("...k,...k->...", q * q * q, amp)
             out[sl] = v
         return out
 
@@ -104,13 +145,15 @@ class RayCoefficients:
             rr, a0, a1 = r[sl], u0[sl], u1[sl]
             bc = self.base[rr]
             l, h = qd.quadratic_range(bc[:, 0], bc[:, 1], bc[:, 2], a0, a1)
-            if self.A is not None:
+            if self.K:
                 ql, qh = qd.quadratic_range(self.A[rr], self.B[rr], self.C[rr],
                                             a0[:, None], a1[:, None])
                 rl = np.maximum(ql, 0.0) ** 3
                 rh = np.maximum(qh, 0.0) ** 3
-                l = l + rl @ self.pos + rh @ self.neg
-                h = h + rh @ self.pos + rl @ self.neg
+                amp = self.amp[rr]
+                pos = amp > 0
+                l = l + np.einsum("pk,pk->p", np.where(pos, rl, rh), amp)
+                h = h + np.einsum("pk,pk->p", np.where(pos, rh, rl), amp)
             lo[sl], hi[sl] = l, h
         return lo, hi
 
@@ -249,18 +292,68 @@ def refine(rc, obj, r, u0, u1, dlen, h, sampled, jit, stats, dip_tol=1e-5, max_l
 
 
 class Film:
-    """Per-ray accumulators of a batch, composited front to back."""
+    """Per-ray accumulators of a batch of rays, composited front to back.
 
-    def __init__(self, n, dlen):
+    With an atmosphere (fog / layers) every stretch of a ray contributes T (j I1 + I2) where
+    I1 = Int f(s) exp(-sigma (s - s0)) ds and I2 the atmosphere's own in-scatter (atmosphere.py),
+    f the atmosphere's transmittance; empty stretches between media are integrated too
+    (``gap_to``), so the rule tying fog and clouds holds along the whole ray."""
+
+    def __init__(self, origins, dirs, atmosphere=None):
+        n = len(origins)
         self.rgb = np.zeros((n, 3))
         self.T = np.ones(n)
         self.depth = np.full(n, np.inf)
         self.done = np.zeros(n, dtype=bool)
-        self.dlen = dlen
+        self.dlen = np.linalg.norm(dirs, axis=1)
+        self.origins = origins
+        self.udirs = dirs / self.dlen[:, None]
+        self.atm = atmosphere if (atmosphere is not None and atmosphere.active) else None
+        self.t_done = np.zeros(n)        # depth up to which the atmosphere has been integrated
+        if self.atm is not None:
+            self.t_done[:] = 0.0
 
+    # atmosphere -----------------------------------------------------------------------------
+    def _atm_interval(self, rows, ta, tb, sigma):
+        """(I1 (m,), I2 (m, 3)) of stretches [ta, tb] (depths) of rays rows, per world length."""
+        dl = self.dlen[rows]
+        return self.atm.interval(self.origins[rows], self.udirs[rows], ta * dl, tb * dl, sigma)
+
+    def gap_to(self, rows, t):
+        """Integrate the atmosphere over the empty stretch from t_done to t on rays rows."""
+        if self.atm is None or len(rows) == 0:
+            return
+        t0 = self.t_done[rows]
+        m = (t > t0) & ~self.done[rows] & (self.T[rows] > 0)
+        if np.any(m):
+            rr = rows[m]
+            _, I2 = self._atm_interval(rr, t0[m], t[m], np.zeros(len(rr)))
+            self.rgb[rr] += self.T[rr, None] * I2
+        self.t_done[rows] = np.maximum(t0, t)
+
+    def finish(self, far, background, film_transparent):
+        """Atmosphere up to the far distance, then the background seen through everything."""
+        alive = np.nonzero(~self.done)[0]
+        farr = np.full(len(alive), far)
+        self.gap_to(alive, farr)
+        if not film_transparent:
+            f = np.ones(len(alive))
+            if self.atm is not None:
+                f = self.atm.transmittance(self.origins[alive], self.udirs[alive],
+                                           far * self.dlen[alive])
+            self.rgb[alive] += (self.T[alive] * f)[:, None] * background
+
+    def _weights(self, rows, ta, tb, sigma, L, tau):
+        """Per stretch: the factor of j (I1) and the atmosphere's own radiance (I2)."""
+        if self.atm is None:
+            return L * _phi1(tau), None
+        I1, I2 = self._atm_interval(rows, ta, tb, sigma)
+        return I1, I2
+
+    # exact pieces ------------------------------------------------------------------------------
     def composite(self, ray, ta, tb, sigma, j, hit_ray=None, hit_t=None, hit_rgb=None):
         """Add pieces (ray, [ta, tb], sigma, j (m, 3)) and opaque hits, all lying behind what was
-        composited before on each ray."""
+        composited before on each ray; overlapping pieces add."""
         n = len(self.T)
         hit = np.full(n, np.inf)
         hcol = np.zeros((n, 3))
@@ -276,13 +369,13 @@ class Film:
             ok = tb > ta
             ray, ta, tb, sigma, j = ray[ok], ta[ok], tb[ok], sigma[ok], j[ok]
         if len(ray):
-            # elementary intervals of the union of pieces, overlapping pieces add
+            # elementary intervals of the union of pieces: events sorted by (ray, t)
             m = len(ray)
             er = np.concatenate([ray, ray])
             et = np.concatenate([ta, tb])
             ds = np.concatenate([sigma, -sigma])
             dj = np.concatenate([j, -j])
-            order = np.lexsort((np.concatenate([np.zeros(m), np.ones(m)]), et, er))
+            order = np.lexsort((et, er))
             er, et, ds, dj = er[order], et[order], ds[order], dj[order]
             cs = np.cumsum(ds)
             cj = np.cumsum(dj, axis=0)
@@ -290,44 +383,91 @@ class Film:
             first[1:] = er[1:] != er[:-1]
             start = np.nonzero(first)[0]
             seg = np.cumsum(first) - 1
-            base_s = (cs - ds)[start][seg]
-            base_j = (cj - dj)[start][seg]
-            s_run = cs - base_s
-            j_run = cj - base_j
+            s_run = cs - (cs - ds)[start][seg]
+            j_run = cj - (cj - dj)[start][seg]
             # interval k runs from event k to event k+1 of the same ray
             valid = np.zeros(len(er), dtype=bool)
             valid[:-1] = er[:-1] == er[1:]
             k = np.nonzero(valid)[0]
             ir = er[k]
-            t0 = et[k]
-            t1 = et[k + 1]
-            s_k = np.maximum(s_run[k], 0.0)
-            j_k = np.maximum(j_run[k], 0.0)
-            L = (t1 - t0) * self.dlen[ir]
-            tau = s_k * L
-            # exclusive optical depth before each interval, per ray
-            ctau = np.cumsum(tau)
-            kf = np.ones(len(ir), dtype=bool)
-            kf[1:] = ir[1:] != ir[:-1]
-            kseg = np.cumsum(kf) - 1
-            kstart = np.nonzero(kf)[0]
-            before = ctau - tau - (ctau - tau)[kstart][kseg]
-            Tb = self.T[ir] * np.exp(-before)
-            contrib = (Tb * L * _phi1(tau))[:, None] * j_k
-            np.add.at(self.rgb, ir, contrib)
-            Ta = Tb * np.exp(-tau)
-            # depth where opacity first reaches 0.5
-            cr = (Tb >= 0.5) & (Ta < 0.5) & ~np.isfinite(self.depth[ir])
-            if np.any(cr):
-                with np.errstate(divide="ignore"):
-                    dz = np.log(Tb[cr] / 0.5) / (s_k[cr] * self.dlen[ir[cr]])
-                np.minimum.at(self.depth, ir[cr], t0[cr] + dz)
-            total = np.bincount(ir, weights=tau, minlength=n)
-            self.T = self.T * np.exp(-total)
+            self.gap_to(er[start], et[start])
+            self._add_intervals(ir, et[k], et[k + 1], np.maximum(s_run[k], 0.0),
+                                np.maximum(j_run[k], 0.0))
+            last = np.nonzero(np.append(er[1:] != er[:-1], True))[0]
+            if self.atm is not None:
+                self.t_done[er[last]] = np.maximum(self.t_done[er[last]], et[last])
         if hit_ray is not None and len(hit_ray):
             hm = np.isfinite(hit) & ~self.done
-            self.rgb[hm] += self.T[hm, None] * hcol[hm]
+            hr = np.nonzero(hm)[0]
+            self.gap_to(hr, hit[hr])
+            f = np.ones(len(hr))
+            if self.atm is not None:
+                f = self.atm.transmittance(self.origins[hr], self.udirs[hr], hit[hr] * self.dlen[hr])
+            self.rgb[hr] += (self.T[hr] * f)[:, None] * hcol[hr]
             setd = hm & (self.T >= 0.5) & ~np.isfinite(self.depth)
             self.depth[setd] = hit[setd]
             self.T[hm] = 0.0
             self.done |= hm
+
+    def _add_intervals(self, ir, t0, t1, s_k, j_k):
+        """Composite elementary intervals sorted by (ray, t) with constant sigma and j."""
+        n = len(self.T)
+        L = (t1 - t0) * self.dlen[ir]
+        tau = s_k * L
+        ctau = np.cumsum(tau)
+        kf = np.ones(len(ir), dtype=bool)
+        kf[1:] = ir[1:] != ir[:-1]
+        kseg = np.cumsum(kf) - 1
+        kstart = np.nonzero(kf)[0]
+        before = ctau - tau - (ctau - tau)[kstart][kseg]
+        Tb = self.T[ir] * np.exp(-before)
+        w, I2 = self._weights(ir, t0, t1, s_k, L, tau)
+        contrib = (Tb * w)[:, None] * j_k
+        if I2 is not None:
+            contrib += Tb[:, None] * I2
+        np.add.at(self.rgb, ir, contrib)
+        Ta = Tb * np.exp(-tau)
+        self._depth_crossings(ir, t0, s_k, Tb, Ta)
+        total = np.bincount(ir, weights=tau, minlength=n)
+        self.T = self.T * np.exp(-total)
+
+    def _depth_crossings(self, ir, t0, s_k, Tb, Ta):
+        cr = (Tb >= 0.5) & (Ta < 0.5) & ~np.isfinite(self.depth[ir])
+        if np.any(cr):
+            with np.errstate(divide="ignore"):
+                dz = np.log(Tb[cr] / 0.5) / (s_k[cr] * self.dlen[ir[cr]])
+            np.minimum.at(self.depth, ir[cr], t0[cr] + dz)
+
+    # marched samples ---------------------------------------------------------------------------
+    def composite_steps(self, rows, bnd, sigma, j):
+        """Composite C consecutive steps on each of the rays ``rows`` (distinct): step c spans
+        depths [bnd[:, c], bnd[:, c+1]] with constant sigma[:, c] and source j[:, c]."""
+        if self.atm is not None:
+            self.gap_to(rows, bnd[:, 0])
+        L = (bnd[:, 1:] - bnd[:, :-1]) * self.dlen[rows, None]
+        tau = sigma * L
+        ctau = np.cumsum(tau, axis=1)
+        T0 = self.T[rows]
+        Tb = T0[:, None] * np.exp(-(ctau - tau))
+        if self.atm is None:
+            w = L * _phi1(tau)
+            self.rgb[rows] += np.einsum("mc,mck->mk", Tb * w, j)
+        else:
+            m, C = sigma.shape
+            rr = np.repeat(rows, C)
+            I1, I2 = self._atm_interval(rr, bnd[:, :-1].ravel(), bnd[:, 1:].ravel(), sigma.ravel())
+            self.rgb[rows] += np.einsum("mc,mck->mk", Tb * I1.reshape(m, C), j) \
+                + np.einsum("mc,mck->mk", Tb, I2.reshape(m, C, 3))
+            self.t_done[rows] = np.maximum(self.t_done[rows], bnd[:, -1])
+        Ta = Tb * np.exp(-tau)
+        cr = (Tb >= 0.5) & (Ta < 0.5)
+        if np.any(cr):
+            first = np.argmax(cr, axis=1)
+            has = cr.any(axis=1) & ~np.isfinite(self.depth[rows])
+            ri = np.nonzero(has)[0]
+            c = first[ri]
+            s_c = sigma[ri, c]
+            with np.errstate(divide="ignore"):
+                dz = np.log(Tb[ri, c] / 0.5) / (s_c * self.dlen[rows[ri]])
+            self.depth[rows[ri]] = bnd[ri, c] + dz
+        self.T[rows] = T0 * np.exp(-ctau[:, -1])
