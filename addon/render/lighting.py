@@ -239,8 +239,8 @@ class PerspectiveGrid(_Grid):
         d0, d1 = drange
         d0 = max(d0 - h_along, 0.0)
         d1 = d1 + h_along
-        # angular spacing: h_across at the middle depth of the volumes
-        da = h_across / max(0.5 * (d0 + d1), 1e-12)
+        # angular spacing: h_across at the far side of the volumes
+        da = h_across / max(d1, 1e-12)
         for _ in range(200):
             a0, a1 = arange[0] - da, arange[1] + da
             b0, b1 = brange[0] - da, brange[1] + da
