@@ -9,8 +9,10 @@ def render_result(scenario):
 
 def test_passes_match_standalone_render(render_result):
     r = render_result
-    assert {"ViewLayer.Combined.R", "ViewLayer.Combined.A", "ViewLayer.Depth.Z",
-            "ViewLayer.CloudTransmittance.X"} <= set(r["channels"])
+    assert r["result_passes"] == ["Combined", "Depth", "CloudTransmittance"]
+    assert {"ViewLayer.Combined.R", "ViewLayer.Combined.A"} <= set(r["channels"])
+    if r["passes_from_exr"]:
+        assert {"ViewLayer.Depth.Z", "ViewLayer.CloudTransmittance.X"} <= set(r["channels"])
     assert r["shape"] == [32, 48, 4]
     assert r["alpha_max"] > 0.5 and r["alpha_min"] == 0.0     # a cloud on an empty film
     tol = r["tolerance"]

@@ -48,7 +48,7 @@ def render_exr(scene, name):
     ims = scene.render.image_settings
     if hasattr(ims, "media_type"):          # Blender 5: multilayer is a media type
         ims.media_type = "MULTI_LAYER_IMAGE"
-        ims.file_format = "OPEN_EXR"
+        ims.file_format = "OPEN_EXR_MULTILAYER"
     else:
         ims.file_format = "OPEN_EXR_MULTILAYER"
     scene.render.image_settings.color_depth = "32"
@@ -65,11 +65,30 @@ cloud.fclouds.density = 2.0
 scene.view_layers[0].use_pass_z = True
 scene.fclouds.quality_preset = "PREVIEW"
 scene.render.film_transparent = True
+captured = {}
+_orig_write = eng.FunctionalCloudsRenderEngine._write
+
+
+def _capture(self, result, *a):
+    captured["depth"] = np.array(result.depth)
+    captured["trans"] = np.array(result.transmittance)
+    res = self.begin_result(0, 0, 1, 1)
+    captured["passes"] = [p.name for p in res.layers[0].passes]
+    self.end_result(res, cancel=True)
+    return _orig_write(self, result, *a)
+
+
+eng.FunctionalCloudsRenderEngine._write = _capture
 ch = render_exr(scene, "frame.exr")
+eng.FunctionalCloudsRenderEngine._write = _orig_write
 out["channels"] = sorted(ch)
+out["result_passes"] = captured["passes"]
 rgba = np.stack([find(ch, "Combined." + c) for c in "RGBA"], -1)
-depth = find(ch, "Depth.Z")
-trans = find(ch, "CloudTransmittance.X")
+# Blender 5.x writes only Combined to a multilayer EXR from write_still here: the other
+# passes are checked as written by the engine (captured)
+out["passes_from_exr"] = any(k.endswith("Depth.Z") for k in ch)
+depth = find(ch, "Depth.Z") if out["passes_from_exr"] else captured["depth"]
+trans = find(ch, "CloudTransmittance.X") if out["passes_from_exr"] else captured["trans"]
 # the same scene through the standalone renderer, from the exported dict
 data = ex.export_scene(bpy.context.evaluated_depsgraph_get())
 res = fcr.render_scene(fcs.validate(json.loads(json.dumps(data))))
