@@ -171,6 +171,7 @@ class _Renderer:
                                 opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
                                 cancel=cancel)
             self.stats.update(self.rig.stats)
+        self.adaptive_steps = True
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
         self.stats["mode"] = "exact" if self.exact else "marched"
 
@@ -280,13 +281,16 @@ class _Renderer:
         """Ray coefficients of object oi for the rays of a batch, with its live perturbations."""
         obj = self.cscene.objects[oi]
         L = self.leaves
+        op = pairs[L.pair_obj[pairs] == oi]
         if obj.npert:
-            op = pairs[L.pair_obj[pairs] == oi]
             tsel = self.trip_order[_ranges(self.tstart[op], self.tstart[op + 1])]
             perts = np.unique(L.trip_pert[tsel])
         else:
             perts = np.zeros(0, np.int64)
-        return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts)
+        # only the rays of the tiles where the object has cells
+        tl = np.unique(self.tile_of_leaf[L.pair_cell[op]]) - ctx["tile0"]
+        rows = _ranges(ctx["rstart"][tl], ctx["rstart"][tl] + ctx["rcount"][tl])
+        return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts, rows=rows)
 
     def _items(self, ctx, pairs, t_stop=None):
         L = self.leaves
@@ -449,11 +453,14 @@ class _Renderer:
                 rows, e, a, b = rows[~ex], e[~ex], a[~ex], b[~ex]
                 if len(rows) == 0:
                     continue
-            h_t = e_h[e] / dlen[rows]
+            # steps grow as the ray's transmittance falls (what lies behind counts less):
+            # x clip(T^-1/2, 1, 4)
+            grow = np.clip(film.T[rows] ** -0.5, 1.0, 4.0) if self.adaptive_steps else 1.0
+            h_t = e_h[e] * grow / dlen[rows]
             bnd = np.minimum(a[:, None] + steps_c[None, :] * h_t[:, None], b[:, None])
             ts = bnd[:, :-1] + jit[rows, None] * (bnd[:, 1:] - bnd[:, :-1])
-            sigma = np.zeros((len(rows), C))
-            j = np.zeros((len(rows), C, 3))
+            sigma = np.zeros((len(rows), C), dtype=np.float32)
+            j = np.zeros((len(rows), C, 3), dtype=np.float32)
             for k, oi in enumerate(vids):
                 sel = np.nonzero(e_mask[e, k])[0]
                 if len(sel):
@@ -464,21 +471,23 @@ class _Renderer:
             ptr[rows[bnd[:, -1] >= b]] += 1
 
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
-        """Extinction and source of one volume at the steps of rows: added into sigma, j."""
+        """Extinction and source of one volume at the steps of rows: added into sigma, j
+        (float32: sampling errors are far above its round-off)."""
         obj, st = self.cscene.objects[oi], self.st
         m, C = ts.shape
-        s = np.ones((m, C))
+        f32 = np.float32
+        s = np.ones((m, C), dtype=f32)
         part = np.nonzero(~full)[0]
         if len(part):
             pr = rows[part]
             tm = rc.tm[pr][:, None]
             if obj.edge > 0:
-                Fv = rc.value(pr, ts[part] - tm)
-                s[part] = np.clip(-Fv / obj.edge, 0.0, 1.0)
+                Fv = rc.value32(pr, ts[part] - tm)
+                s[part] = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0)
                 self.stats["samples"] += Fv.size
             else:
                 # hard edge: F at the step ends, the inside fraction of each step from the
-                # crossing (linear between the ends)
+                # crossing, found by a bracketed root search on F itself
                 Fb = rc.value(pr, bnd[part] - tm)
                 self.stats["samples"] += Fb.size
                 f0, f1 = Fb[:, :-1], Fb[:, 1:]
@@ -486,7 +495,6 @@ class _Renderer:
                 frac = np.where(in0 & in1, 1.0, 0.0)
                 ci, cc = np.nonzero(in0 != in1)
                 if len(ci):
-                    # the crossing, found by a bracketed root search on F itself
                     u0 = bnd[part][ci, cc] - tm[ci, 0]
                     u1 = bnd[part][ci, cc + 1] - tm[ci, 0]
                     root = zscan._roots(rc, pr[ci], u0, u1, f0[ci, cc], f1[ci, cc], iters=12)
@@ -496,33 +504,36 @@ class _Renderer:
                 s[part] = np.clip(frac, 0.0, 1.0)
         if obj.bounds is not None:
             s *= (ts >= rc.clip0[rows, None]) & (ts <= rc.clip1[rows, None])
-        live = s > 0
-        if not np.any(live):
-            return
-        li, lc = np.nonzero(live)
-        lr = rows[li]
-        tt = ts[li, lc]
-        sv = s[li, lc]
         tex = None
         if obj.texture is not None:
-            po = rc.o[lr] + tt[:, None] * rc.d[lr]
-            tex = obj.texture.sample(po).astype(np.float64)
-            sv = sv * obj.tau(tex)
-        self.stats["samples"] += len(lr)
-        sg = obj.sigma0 * sv
-        q = len(lr)
+            po = (rc.o[rows, None, :] + ts[..., None] * rc.d[rows, None, :]).astype(f32)
+            tex = obj.texture.sample(po.reshape(-1, 3)).reshape(m, C)
+            s *= (f32(1.0) - tex) if obj.inverse else tex
+        self.stats["samples"] += s.size
+        sg = s * f32(obj.sigma0)
         if callable(obj.albedo):
-            alb = obj.albedo(tex if tex is not None else np.ones(q))
+            alb = obj.albedo(tex if tex is not None else np.ones((m, C))).astype(f32)
         else:
-            alb = np.broadcast_to(obj.albedo, (q, 3))
+            alb = obj.albedo.astype(f32)
         if self.rig is not None:
-            pw = ctx["origins"][lr] + tt[:, None] * ctx["dirs"][lr]
-            S = self.rig.inscatter(pw, ctx["film"].udirs[lr], *obj.phase)
+            li, lc = np.nonzero(sg > 0)
+            lr = rows[li]
+            pw = ctx["origins"][lr] + ts[li, lc, None] * ctx["dirs"][lr]
+            S = np.zeros((m, C, 3), dtype=f32)
+            S[li, lc] = self.rig.inscatter(pw, ctx["film"].udirs[lr], *obj.phase)
+            ji = alb * (sg[..., None] * S)
+        elif callable(obj.albedo):
+            ji = alb * (sg[..., None] * st.ambient.astype(f32))
         else:
-            S = np.broadcast_to(st.ambient, (q, 3))
-        ji = obj.emission[None, :] * sv[:, None] + alb * (sg[:, None] * S)
-        sigma[sel[li], lc] += sg
-        j[sel[li], lc] += ji
+            ji = sg[..., None] * (alb * st.ambient.astype(f32))
+        if obj.emissive:
+            ji += obj.emission.astype(f32) * s[..., None]
+        if len(sel) == len(sigma):
+            sigma += sg
+            j += ji
+        else:
+            sigma[sel] += sg
+            j[sel] += ji
 
 
 def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, height=None,

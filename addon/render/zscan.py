@@ -42,7 +42,24 @@ class RayCoefficients:
 
     CHUNK = 1 << 21
 
-    def __init__(self, obj, origins, dirs, perts, t_lo=None, t_hi=None):
+    def __init__(self, obj, origins, dirs, perts, t_lo=None, t_hi=None, rows=None):
+        """rows: the rays (indices) that need coefficients; the others get zeros."""
+        if rows is not None:
+            full_n = len(origins)
+            sub = RayCoefficients(obj, origins[rows], dirs[rows], perts,
+                                  None if t_lo is None else t_lo[rows],
+                                  None if t_hi is None else t_hi[rows])
+            for name in ("o", "d", "tm", "base", "A", "B", "C", "amp", "clip0", "clip1"):
+                v = getattr(sub, name)
+                if v is None:
+                    setattr(self, name, None)
+                    continue
+                out = np.zeros((full_n,) + v.shape[1:], dtype=v.dtype)
+                out[rows] = v
+                setattr(self, name, out)
+            self.K = sub.K
+            self.pert_evals_saved = sub.pert_evals_saved
+            return
         Minv = obj.Minv
         n = len(origins)
         self.o = origins @ Minv[:3, :3].T + Minv[:3, 3]
@@ -134,6 +151,31 @@ class RayCoefficients:
                 q = (A * uc + B) * uc + C
                 np.maximum(q, 0.0, out=q)
                 v = v + np.einsum("...k,...k->...", q * q * q, amp)
+            out[sl] = v
+        return out
+
+    def value32(self, r, u):
+        """F in float32 at u (m, C) of rows r (m,): for sampling, where 1e-7 relative is plenty."""
+        if not hasattr(self, "_f32"):
+            f = np.float32
+            self._f32 = (self.base.astype(f),) + ((self.A.astype(f), self.B.astype(f),
+                                                   self.C.astype(f), self.amp.astype(f))
+                                                  if self.K else ())
+        u = u.astype(np.float32)
+        out = np.empty(u.shape, dtype=np.float32)
+        step = max(1, MAX_ELEMS // max(1, self.K * u.shape[1]))
+        for s0 in range(0, len(r), step):
+            sl = slice(s0, min(len(r), s0 + step))
+            rr, uu = r[sl], u[sl]
+            bc = self._f32[0][rr][:, None, :]
+            v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
+            if self.K:
+                A, B, C, amp = (x[rr][:, None] for x in self._f32[1:])
+                uc = uu[..., None]
+                q = (A * uc + B) * uc + C
+                np.maximum(q, 0.0, out=q)
+                q *= q * q
+                v += np.einsum("mck,mck->mc", q, np.broadcast_to(amp, q.shape))
             out[sl] = v
         return out
 
