@@ -76,7 +76,8 @@ def test_minimal_scene_normalized_defaults():
     assert n["background"] == [0.0, 0.0, 0.0] and n["film_transparent"] is False
     assert n["lights"] == [] and n["atmosphere"] is None
     assert n["render"] == {"samples_per_pixel": 1, "transmittance_epsilon": 1e-3, "tolerance": 1e-3,
-                           "max_step": None, "jitter": True, "seed": 0, "leaf_tile": 8, "threads": 0}
+                           "max_step": None, "jitter": True, "seed": 0, "leaf_tile": 8, "threads": 0,
+                           "multiple_scattering": None}
 
 
 def test_empty_objects_is_valid():
@@ -677,7 +678,8 @@ def test_render_settings():
     n = S.validate(R(samples_per_pixel=16, max_step=0.5, jitter=False, seed=3, leaf_tile=32, threads=4,
                      tolerance=1e-6, transmittance_epsilon=0))
     assert n["render"] == {"samples_per_pixel": 16, "transmittance_epsilon": 0.0, "tolerance": 1e-6,
-                           "max_step": 0.5, "jitter": False, "seed": 3, "leaf_tile": 32, "threads": 4}
+                           "max_step": 0.5, "jitter": False, "seed": 3, "leaf_tile": 32, "threads": 4,
+                           "multiple_scattering": None}
     assert_problem(R(samples_per_pixel=0), "render.samples_per_pixel", "1..4096")
     assert_problem(R(samples_per_pixel=5000), "render.samples_per_pixel", "1..4096")
     assert_problem(R(transmittance_epsilon=0.6), "render.transmittance_epsilon", "[0, 0.5]")

@@ -25,6 +25,7 @@ from .objects import compile_scene
 from .subdivision import subdivide
 from . import zscan
 
+SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
 RAYS_PER_BATCH = 16384
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8

@@ -854,7 +854,7 @@ def _atmosphere(c, v, path="atmosphere"):
 def _render(c, v, path="render"):
     v = {} if v is None else v
     if c.obj(v, path, {"samples_per_pixel", "transmittance_epsilon", "tolerance", "max_step", "jitter",
-                       "seed", "leaf_tile", "threads"}) is None:
+                       "seed", "leaf_tile", "threads", "multiple_scattering"}) is None:
         return _BAD
     g = lambda k, d: c.get(v, k, d)  # noqa: E731
     p = lambda k: _join(path, k)  # noqa: E731
@@ -869,6 +869,19 @@ def _render(c, v, path="render"):
         "leaf_tile": _BAD,
         "threads": c.num(g("threads", 0), p("threads"), 0, integer=True, absurd=65536),
     }
+    ms = g("multiple_scattering", None)
+    out["multiple_scattering"] = None
+    if ms is not None:
+        mp = p("multiple_scattering")
+        if c.obj(ms, mp, {"octaves", "a", "b", "c"}) is None:
+            out["multiple_scattering"] = _BAD
+        else:
+            out["multiple_scattering"] = {
+                "octaves": c.num(c.get(ms, "octaves", 4), _join(mp, "octaves"), 1, 16, integer=True),
+                "a": c.num(c.get(ms, "a", 0.5), _join(mp, "a"), 0.0, 1.0),
+                "b": c.num(c.get(ms, "b", 0.5), _join(mp, "b"), 0.0, 1.0),
+                "c": c.num(c.get(ms, "c", 0.5), _join(mp, "c"), 0.0, 1.0),
+            }
     lt = g("leaf_tile", 8)
     if _is_int(lt) and lt in LEAF_TILES:
         out["leaf_tile"] = int(lt)
