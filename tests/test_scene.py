@@ -76,7 +76,7 @@ def test_minimal_scene_normalized_defaults():
     assert n["background"] == [0.0, 0.0, 0.0] and n["film_transparent"] is False
     assert n["lights"] == [] and n["atmosphere"] is None
     assert n["render"] == {"samples_per_pixel": 1, "transmittance_epsilon": 1e-3, "tolerance": 1e-3,
-                           "max_step": None, "jitter": True, "seed": 0, "leaf_tile": 8, "threads": 0,
+                           "max_step": None, "jitter": True, "seed": 0, "leaf_tile": 16, "threads": 0,
                            "multiple_scattering": None}
 
 

@@ -128,24 +128,38 @@ class _Grid:
 
     tau = None
 
+    _quads = None
+
+    def _quad_table(self):
+        """For every node (i, j, k) the four values tau[i, j|j+1, k|k+1] side by side (float32),
+        so a trilinear lookup is two gathers of four values instead of eight single ones."""
+        if self._quads is None:
+            t = np.asarray(self.tau, dtype=np.float32)
+            tk = np.concatenate([t[:, :, 1:], t[:, :, -1:]], axis=2)
+            tj = np.concatenate([t[:, 1:, :], t[:, -1:, :]], axis=1)
+            tjk = np.concatenate([tk[:, 1:, :], tk[:, -1:, :]], axis=1)
+            self._quads = np.stack([t, tk, tj, tjk], axis=-1).reshape(-1, 4)
+        return self._quads
+
     def _lookup(self, fi, fj, fk):
         nu, nv, nw = self.tau.shape
-        fi = np.clip(fi, 0.0, nu - 1.000001)
-        fj = np.clip(fj, 0.0, nv - 1.000001)
-        fk = np.clip(fk, 0.0, nw - 1.000001)
-        i0 = fi.astype(np.intp)
-        j0 = fj.astype(np.intp)
-        k0 = fk.astype(np.intp)
+        q = self._quad_table()
+        fi = np.clip(np.asarray(fi, dtype=np.float32), 0.0, nu - 1.0001)
+        fj = np.clip(np.asarray(fj, dtype=np.float32), 0.0, nv - 1.0001)
+        fk = np.clip(np.asarray(fk, dtype=np.float32), 0.0, nw - 1.0001)
+        i0 = fi.astype(np.int32)
+        j0 = fj.astype(np.int32)
+        k0 = fk.astype(np.int32)
         tx, ty, tz = fi - i0, fj - j0, fk - k0
-        flat = self.tau.reshape(-1)
-        base = (i0 * nv + j0) * nw + k0
-        out = np.zeros(len(fi))
+        base = (i0.astype(np.int64) * nv + j0) * nw + k0
+        out = None
         for di, wx in ((0, 1 - tx), (1, tx)):
-            for dj, wy in ((0, 1 - ty), (1, ty)):
-                wxy = wx * wy
-                b = base + (di * nv + dj) * nw
-                out += wxy * ((1 - tz) * flat[b] + tz * flat[b + 1])
-        return out
+            c = np.take(q, base + di * nv * nw, axis=0)
+            lo = c[:, 0] + tz * (c[:, 1] - c[:, 0])
+            hi = c[:, 2] + tz * (c[:, 3] - c[:, 2])
+            v = wx * (lo + ty * (hi - lo))
+            out = v if out is None else out + v
+        return out.astype(np.float64)
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2):
         """tau[i,j,k] = Int sigma along column (i,j) up to node k, the column being the line

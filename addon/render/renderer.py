@@ -69,7 +69,7 @@ class _Settings:
         self.max_step = r.get("max_step")
         self.jitter = bool(r.get("jitter", True))
         self.seed = int(r.get("seed", 0))
-        self.leaf = int(r.get("leaf_tile", 8))
+        self.leaf = int(r.get("leaf_tile", 16))
         self.multiple_scattering = r.get("multiple_scattering")
         self.background = np.asarray(scene.get("background", [0, 0, 0]), dtype=np.float64)
         self.film_transparent = bool(scene.get("film_transparent", False))
@@ -507,7 +507,8 @@ class _Renderer:
             s *= (ts >= rc.clip0[rows, None]) & (ts <= rc.clip1[rows, None])
         tex = None
         if obj.texture is not None:
-            po = (rc.o[rows, None, :] + ts[..., None] * rc.d[rows, None, :]).astype(f32)
+            po = (np.take(rc.o, rows, axis=0)[:, None, :]
+                  + ts[..., None] * np.take(rc.d, rows, axis=0)[:, None, :]).astype(f32)
             tex = obj.texture.sample(po.reshape(-1, 3)).reshape(m, C)
             s *= (f32(1.0) - tex) if obj.inverse else tex
         self.stats["samples"] += s.size
@@ -519,9 +520,9 @@ class _Renderer:
         if self.rig is not None:
             li, lc = np.nonzero(sg > 0)
             lr = rows[li]
-            pw = ctx["origins"][lr] + ts[li, lc, None] * ctx["dirs"][lr]
+            pw = np.take(ctx["origins"], lr, axis=0) + ts[li, lc, None] * np.take(ctx["dirs"], lr, axis=0)
             S = np.zeros((m, C, 3), dtype=f32)
-            S[li, lc] = self.rig.inscatter(pw, ctx["film"].udirs[lr], *obj.phase)
+            S[li, lc] = self.rig.inscatter(pw, np.take(ctx["film"].udirs, lr, axis=0), *obj.phase)
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
             ji = alb * (sg[..., None] * st.ambient.astype(f32))

@@ -882,7 +882,7 @@ def _render(c, v, path="render"):
                 "b": c.num(c.get(ms, "b", 0.5), _join(mp, "b"), 0.0, 1.0),
                 "c": c.num(c.get(ms, "c", 0.5), _join(mp, "c"), 0.0, 1.0),
             }
-    lt = g("leaf_tile", 8)
+    lt = g("leaf_tile", 16)
     if _is_int(lt) and lt in LEAF_TILES:
         out["leaf_tile"] = int(lt)
     else:

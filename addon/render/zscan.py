@@ -139,12 +139,12 @@ class RayCoefficients:
         out = np.empty(u.shape)
         for sl in self.chunks(len(r)):
             rr, uu = r[sl], u[sl]
-            bc = self.base[rr]
+            bc = np.take(self.base, rr, axis=0)
             if uu.ndim == 2:
                 bc = bc[:, None, :]
             v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
             if self.K:
-                A, B, C, amp = self.A[rr], self.B[rr], self.C[rr], self.amp[rr]
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in (self.A, self.B, self.C, self.amp))
                 if uu.ndim == 2:
                     A, B, C, amp = A[:, None], B[:, None], C[:, None], amp[:, None]
                 uc = uu[..., None]
@@ -167,10 +167,10 @@ class RayCoefficients:
         for s0 in range(0, len(r), step):
             sl = slice(s0, min(len(r), s0 + step))
             rr, uu = r[sl], u[sl]
-            bc = self._f32[0][rr][:, None, :]
+            bc = np.take(self._f32[0], rr, axis=0)[:, None, :]
             v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
             if self.K:
-                A, B, C, amp = (x[rr][:, None] for x in self._f32[1:])
+                A, B, C, amp = (np.take(x, rr, axis=0)[:, None] for x in self._f32[1:])
                 uc = uu[..., None]
                 q = (A * uc + B) * uc + C
                 np.maximum(q, 0.0, out=q)
@@ -185,14 +185,13 @@ class RayCoefficients:
         hi = np.empty(len(r))
         for sl in self.chunks(len(r)):
             rr, a0, a1 = r[sl], u0[sl], u1[sl]
-            bc = self.base[rr]
+            bc = np.take(self.base, rr, axis=0)
             l, h = qd.quadratic_range(bc[:, 0], bc[:, 1], bc[:, 2], a0, a1)
             if self.K:
-                ql, qh = qd.quadratic_range(self.A[rr], self.B[rr], self.C[rr],
-                                            a0[:, None], a1[:, None])
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in (self.A, self.B, self.C, self.amp))
+                ql, qh = qd.quadratic_range(A, B, C, a0[:, None], a1[:, None])
                 rl = np.maximum(ql, 0.0) ** 3
                 rh = np.maximum(qh, 0.0) ** 3
-                amp = self.amp[rr]
                 pos = amp > 0
                 l = l + np.einsum("pk,pk->p", np.where(pos, rl, rh), amp)
                 h = h + np.einsum("pk,pk->p", np.where(pos, rh, rl), amp)
