@@ -236,8 +236,11 @@ class DirectionalGrid(_Grid):
         self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel)
 
     def optical_depth(self, points):
-        p = np.asarray(points, dtype=np.float64) @ self.R.T
-        f = (p - self.origin) / self.h
+        # grid coordinates in one float64 product (exact far from the origin), then float32
+        if not hasattr(self, "_to_grid"):
+            self._to_grid = (self.R.T / self.h, self.origin / self.h)
+        M, off = self._to_grid
+        f = (np.asarray(points, dtype=np.float64) @ M - off).astype(np.float32)
         return self._lookup(f[:, 0], f[:, 1], f[:, 2])
 
 

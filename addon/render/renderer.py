@@ -184,7 +184,12 @@ class _Renderer:
     def run(self):
         cam, st = self.camera, self.st
         self.check_cancel()
-        leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats)
+        # the marched Z-scan steps through its cells: splitting them finer than a few steps
+        # costs more than the empty space it would skip
+        min_depth = 0.0 if self.exact or not self.volumes else \
+            2.0 * min(st.steps[o.index] for o in self.volumes)
+        leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats, min_depth=min_depth,
+                           cancel=self.check_cancel)
         self.check_cancel()
         offsets = _subpixel(st.spp)
         W, H = cam.width, cam.height

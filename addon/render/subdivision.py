@@ -33,7 +33,9 @@ def _cell_world_lengths(camera, size, t0, t1):
     return lateral, (t1 - t0)
 
 
-def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None):
+def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, cancel=None):
+    """Leaf cells of the scene. min_depth: cells are not split in depth below this world length
+    (the marched Z-scan steps through cells anyway); cancel() is polled once a level."""
     W, H = camera.width, camera.height
     objs = cscene.objects
     stats = stats if stats is not None else {}
@@ -84,6 +86,8 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None):
         C = len(x0)
         if C == 0:
             break
+        if cancel is not None:
+            cancel()
         x1 = np.minimum(x0 + size, W)
         y1 = np.minimum(y0 + size, H)
         cc = camera.cell_corners(x0, y0, x1, y1, t0, t1)           # (C, 8, 3) camera space
@@ -139,8 +143,9 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None):
         all_full = np.bincount(pair_cell, weights=(~full_pair).astype(float), minlength=C) == 0
         lateral, depth = _cell_world_lengths(camera, size, t0, t1)
         can_depth = (dlevel < 40) & ~all_full
-        split_screen = live_cell & (size > leaf) & ((lateral >= depth) | ~can_depth)
-        split_depth = live_cell & ~split_screen & can_depth & (depth > lateral)
+        wants_depth = can_depth & (depth > np.maximum(lateral, min_depth))
+        split_screen = live_cell & (size > leaf) & ((lateral >= depth) | ~wants_depth)
+        split_depth = live_cell & ~split_screen & wants_depth
         is_leaf = live_cell & ~split_screen & ~split_depth
         if level == max_levels - 1:
             is_leaf = live_cell
