@@ -1,7 +1,8 @@
 #!/usr/bin/env bash
 # Set up Functional Clouds on a fresh machine and render the bundled demo.
 #   ./setup.sh            -> .venv/ (Python 3.11: numpy, OpenEXR, pytest, bpy 4.2, this project
-#                            editable), then out/cumulus.exr + out/cumulus.png
+#                            editable), then out/cumulus.exr + out/cumulus.png, and
+#                            out/demo.png rendered from the demo .blend through bpy
 #   ./setup.sh --no-demo  -> only the environment
 set -euo pipefail
 cd "$(dirname "$0")"
@@ -55,4 +56,9 @@ if [ "${1:-}" != "--no-demo" ]; then
   "$ROOT/.venv/bin/fclouds" render examples/cumulus.json -o out/cumulus.exr --stats
   "$ROOT/.venv/bin/fclouds" render examples/cumulus.json -o out/cumulus.png
   echo "setup: rendered out/cumulus.exr and out/cumulus.png"
+  # the same through Blender (the bpy package, no Blender binary): a demo .blend with a cloud
+  # composited over a Cycles scene, rendered headless by the extension's engine
+  "$ROOT/.venv/bin/python" examples/make_demo_blend.py -o out/demo.blend
+  "$ROOT/.venv/bin/fclouds" render-blend out/demo.blend -o out/demo.png
+  echo "setup: rendered out/demo.png from out/demo.blend"
 fi
