@@ -53,8 +53,7 @@ fi
 
 if [ "${1:-}" != "--no-demo" ]; then
   mkdir -p out
-  "$ROOT/.venv/bin/fclouds" render examples/cumulus.json -o out/cumulus.exr --stats
-  "$ROOT/.venv/bin/fclouds" render examples/cumulus.json -o out/cumulus.png
+  "$ROOT/.venv/bin/fclouds" render examples/cumulus.json -o out/cumulus.exr -o out/cumulus.png --stats
   echo "setup: rendered out/cumulus.exr and out/cumulus.png"
   # the same through Blender (the bpy package, no Blender binary): a demo .blend with a cloud
   # composited over a Cycles scene, rendered headless by the extension's engine

@@ -45,9 +45,10 @@ def _positive_int(text):
 def cmd_render(args):
     from . import image_io, scene as sc
     from .renderer import render_scene
-    out = Path(args.output)
-    if out.suffix.lower() not in (".exr", ".png"):
-        raise SceneError("-o", f"output must end in .exr or .png, got {out.name!r}")
+    outs = [Path(o) for o in args.output]
+    for out in outs:
+        if out.suffix.lower() not in (".exr", ".png"):
+            raise SceneError("-o", f"output must end in .exr or .png, got {out.name!r}")
     data = sc.read(args.scene)
     if args.width or args.height:
         cam = data.get("camera") if isinstance(data, dict) else None
@@ -63,16 +64,17 @@ def cmd_render(args):
     base_dir = Path(args.scene).resolve().parent
     scene = sc.validate(data, base_dir=base_dir)
     result = render_scene(scene, base_dir=base_dir, progress=_progress_printer(sys.stderr))
-    rgba = result.rgba
-    if out.suffix.lower() == ".png" and not scene["film_transparent"]:
-        # the background fills every pixel: the 8-bit view is opaque (the EXR keeps A = cloud alpha)
-        rgba = rgba.copy()
-        rgba[..., 3] = 1.0
-    image_io.write_image(out, rgba, result.depth)
+    for out in outs:
+        rgba = result.rgba
+        if out.suffix.lower() == ".png" and not scene["film_transparent"]:
+            # the background fills every pixel: the 8-bit view is opaque (the EXR keeps A)
+            rgba = rgba.copy()
+            rgba[..., 3] = 1.0
+        image_io.write_image(out, rgba, result.depth)
     if args.stats:
         s = result.stats
-        print(f"{out}: {scene['camera']['width']}x{scene['camera']['height']} in "
-              f"{s['seconds']:.3f} s, rays {s['rays']}, samples {s['samples']}, "
+        print(f"{', '.join(map(str, outs))}: {scene['camera']['width']}x{scene['camera']['height']} "
+              f"in {s['seconds']:.3f} s ({s['mode']}), rays {s['rays']}, samples {s['samples']}, "
               f"cells visited {s['cells_visited']}, culled {s['cells_culled']}, "
               f"leaves {s['leaves']}")
     return 0
@@ -119,7 +121,8 @@ def build_parser():
     sub = p.add_subparsers(dest="command", required=True)
     r = sub.add_parser("render", help="render a scene description to an EXR or PNG file")
     r.add_argument("scene", help="scene description (.json)")
-    r.add_argument("-o", "--output", required=True, help="output file, .exr or .png")
+    r.add_argument("-o", "--output", required=True, action="append",
+                   help="output file, .exr or .png (repeat for several files of one render)")
     r.add_argument("--width", type=_positive_int, help="override camera.width")
     r.add_argument("--height", type=_positive_int, help="override camera.height")
     r.add_argument("--samples", type=_positive_int, help="override render.samples_per_pixel")
