@@ -307,6 +307,22 @@ class _Renderer:
             tb = np.minimum(tb, t_stop[r])
         return r, ta, tb
 
+    def _refined(self, ctx, obj, rc, pairs, t_stop, alive=None):
+        """Along-ray refinement of one object over its cells ``pairs`` on the batch's rays
+        (those ``alive``), clipped to its bounds and to t_stop: pieces, or None if none."""
+        r, ta, tb = self._items(ctx, pairs, t_stop)
+        if alive is not None:
+            keep = alive[r]
+            r, ta, tb = r[keep], ta[keep], tb[keep]
+        ta = np.maximum(ta, rc.clip0[r])
+        tb = np.minimum(tb, rc.clip1[r])
+        ok = tb > ta
+        r, ta, tb = r[ok], ta[ok], tb[ok]
+        if len(r) == 0:
+            return None
+        return zscan.refine(rc, obj, r, ta - rc.tm[r], tb - rc.tm[r], ctx["dlen"],
+                            self.st.steps[obj.index], False, ctx["jit"], self.stats)
+
     def _surface_hits(self, ctx, bpairs, t_stop):
         """First opaque hit (depth, radiance) per ray of the batch, or None without surfaces."""
         L = self.leaves
@@ -321,15 +337,9 @@ class _Renderer:
             if len(pairs) == 0:
                 continue
             rc = self._coefficients(ctx, pairs, obj.index)
-            r, ta, tb = self._items(ctx, pairs, t_stop)
-            ta = np.maximum(ta, rc.clip0[r])
-            tb = np.minimum(tb, rc.clip1[r])
-            ok = tb > ta
-            r, ta, tb = r[ok], ta[ok], tb[ok]
-            if len(r) == 0:
+            parts = self._refined(ctx, obj, rc, pairs, t_stop)
+            if parts is None:
                 continue
-            parts = zscan.refine(rc, obj, r, ta - rc.tm[r], tb - rc.tm[r], ctx["dlen"],
-                                 self.st.steps[obj.index], False, ctx["jit"], self.stats)
             th = np.full(n, np.inf)
             for (pr, u0, _u1, _s, _us) in parts:
                 np.minimum.at(th, pr, u0 + rc.tm[pr])
@@ -377,17 +387,9 @@ class _Renderer:
             for oi in np.unique(L.pair_obj[wp]):
                 obj = self.cscene.objects[oi]
                 rc = coeffs[oi]
-                r, ta, tb = self._items(ctx, wp[L.pair_obj[wp] == oi], ctx["t_stop"])
-                keep = alive[r]
-                r, ta, tb = r[keep], ta[keep], tb[keep]
-                ta = np.maximum(ta, rc.clip0[r])
-                tb = np.minimum(tb, rc.clip1[r])
-                ok = tb > ta
-                r, ta, tb = r[ok], ta[ok], tb[ok]
-                if len(r) == 0:
+                parts = self._refined(ctx, obj, rc, wp[L.pair_obj[wp] == oi], ctx["t_stop"], alive)
+                if parts is None:
                     continue
-                parts = zscan.refine(rc, obj, r, ta - rc.tm[r], tb - rc.tm[r], ctx["dlen"],
-                                     st.steps[oi], False, ctx["jit"], self.stats)
                 for (pr, u0, u1, _shape, _us) in parts:
                     m = len(pr)
                     alb = obj.albedo(np.ones(m)) if callable(obj.albedo) else \
