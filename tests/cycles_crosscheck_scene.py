@@ -6,10 +6,14 @@ Run in a subprocess (bpy is heavy and keeps global state):
 
 PARAMS (see tests/test_cycles_crosscheck.py): width, height, camera_matrix (4x4 world, Blender
 convention), fov_y_deg, radii (ellipsoid, world = object space, object at the origin), sigma
-(extinction per unit), albedo, g, sun_direction (the direction the light travels), irradiance, samples, seed.
+(extinction per unit), albedo, g, sun_direction (the direction the light travels), irradiance, samples, seed;
+optional: edge (w > 0: density sigma * clamp(-F/w, 0, 1), else hard), perturbations (list of
+{center, radii, amplitude}, F += amplitude * max(1 - |(X - center)/radii|^2, 0)^3), box (half
+extents of the enclosing box mesh; default radii + 5 %).
 
 Mapping (docs/lighting.md): the ellipsoid's density is computed by shader math nodes from the
-object-space position, F = (x/a)^2 + (y/b)^2 + (z/c)^2 - 1, density = sigma * (F < 0), inside a box
+object-space position, F = (x/a)^2 + (y/b)^2 + (z/c)^2 - 1 (+ perturbations), density = sigma * (F < 0)
+(or sigma * clamp(-F/w, 0, 1) with a soft edge), inside a box
 mesh that encloses it; Volume Scatter (colour = albedo, anisotropy = g) + Volume Absorption
 (colour black, density sigma (1 - albedo)) so that sigma_t = sigma, sigma_s = albedo sigma; a Sun
 lamp of Strength = irradiance, Angle 0; black world; single scattering = max bounces 0 (Cycles
@@ -75,8 +79,9 @@ def main(params_path, out_path):
     sc.collection.objects.link(co)
     sc.camera = co
 
-    # box mesh enclosing the ellipsoid (object space = world space)
-    a, b, c = (float(r) * 1.05 for r in P["radii"])
+    # box mesh enclosing the cloud (object space = world space); "box" = its half extents
+    # (default: the ellipsoid's radii + 5 %)
+    a, b, c = (float(r) for r in P.get("box", [1.05 * float(r) for r in P["radii"]]))
     verts = [(x, y, z) for x in (-a, a) for y in (-b, b) for z in (-c, c)]
     faces = [(0, 1, 3, 2), (4, 6, 7, 5), (0, 4, 5, 1), (2, 3, 7, 6), (0, 2, 6, 4), (1, 5, 7, 3)]
     me = bpy.data.meshes.new("box")
@@ -93,29 +98,43 @@ def main(params_path, out_path):
     tc = nt.nodes.new("ShaderNodeTexCoord")
     sep = nt.nodes.new("ShaderNodeSeparateXYZ")
     nt.links.new(tc.outputs["Object"], sep.inputs[0])
-    terms = []
-    for i, r in enumerate(P["radii"]):
-        d = nt.nodes.new("ShaderNodeMath")
-        d.operation = "DIVIDE"
-        nt.links.new(sep.outputs[i], d.inputs[0])
-        d.inputs[1].default_value = float(r)
-        sq = nt.nodes.new("ShaderNodeMath")
-        sq.operation = "MULTIPLY"
-        nt.links.new(d.outputs[0], sq.inputs[0])
-        nt.links.new(d.outputs[0], sq.inputs[1])
-        terms.append(sq)
-    s1 = nt.nodes.new("ShaderNodeMath")
-    s1.operation = "ADD"
-    nt.links.new(terms[0].outputs[0], s1.inputs[0])
-    nt.links.new(terms[1].outputs[0], s1.inputs[1])
-    s2 = nt.nodes.new("ShaderNodeMath")
-    s2.operation = "ADD"
-    nt.links.new(s1.outputs[0], s2.inputs[0])
-    nt.links.new(terms[2].outputs[0], s2.inputs[1])
-    inside = nt.nodes.new("ShaderNodeMath")   # (sum < 1) == (F < 0)
-    inside.operation = "LESS_THAN"
-    nt.links.new(s2.outputs[0], inside.inputs[0])
-    inside.inputs[1].default_value = 1.0
+
+    def math_node(op, x, y=None, clamp=False):
+        """A Math node op(x, y); x, y are sockets or numbers."""
+        n = nt.nodes.new("ShaderNodeMath")
+        n.operation = op
+        n.use_clamp = clamp
+        for i, v in enumerate((x, y)):
+            if v is None:
+                continue
+            if isinstance(v, (int, float)):
+                n.inputs[i].default_value = float(v)
+            else:
+                nt.links.new(v, n.inputs[i])
+        return n.outputs[0]
+
+    def sum_sq(center, radii):
+        """Sum_i ((X_i - c_i) / r_i)^2 from the object-space position."""
+        acc = None
+        for i, (ci, r) in enumerate(zip(center, radii)):
+            d = math_node("DIVIDE", math_node("SUBTRACT", sep.outputs[i], float(ci)), float(r))
+            sq = math_node("MULTIPLY", d, d)
+            acc = sq if acc is None else math_node("ADD", acc, sq)
+        return acc
+
+    # F = (x/a)^2 + (y/b)^2 + (z/c)^2 - 1 + sum_i f_i max(Q_i, 0)^3,
+    # Q_i = 1 - sum(((X - c_i)/r_i)^2)   (docs/scene-format.md, perturbations)
+    F = math_node("SUBTRACT", sum_sq((0.0, 0.0, 0.0), P["radii"]), 1.0)
+    for pt in P.get("perturbations", []):
+        q = math_node("MAXIMUM", math_node("SUBTRACT", 1.0, sum_sq(pt["center"], pt["radii"])), 0.0)
+        q3 = math_node("MULTIPLY", math_node("MULTIPLY", q, q), q)
+        F = math_node("ADD", F, math_node("MULTIPLY", q3, float(pt["amplitude"])))
+    edge = float(P.get("edge", 0.0))
+    if edge > 0:
+        inside = math_node("MULTIPLY", F, -1.0 / edge, clamp=True)      # clamp(-F/w, 0, 1)
+    else:
+        inside = math_node("LESS_THAN", F, 0.0)                         # (F < 0)
+    inside = inside.node
     albedo = float(P["albedo"])
     sig_s = nt.nodes.new("ShaderNodeMath")
     sig_s.operation = "MULTIPLY"

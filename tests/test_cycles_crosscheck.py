@@ -7,7 +7,10 @@ twice with different seeds; their difference measures its noise.  Compared with 
   here (exact ray/ellipsoid chords, midpoint quadrature) using ``fclouds.lighting.LightRig`` for the
   in-scattering; checks the unit and phase conventions (docs/lighting.md);
 * ``test_render_scene_matches_cycles`` -- ``fclouds.render_scene`` on the equivalent scene
-  description; skipped until the renderer supports sun lights.
+  description; skipped until the renderer supports sun lights;
+* ``test_soft_edged_perturbed_cloud_matches_cycles`` -- a second cloud whose density varies with F
+  (sigma0 clamp(-F/w, 0, 1), an ellipsoid with one bulge; Cycles builds the same F with math nodes),
+  albedo 0.9, g = 0.5, through ``fclouds.render_scene``.
 
 Set FCLOUDS_CYCLES_SAMPLES to change the sample count (default 512 per render).
 """
@@ -57,20 +60,16 @@ def _bpy_python():
     return exe if r.returncode == 0 else None
 
 
-@pytest.fixture(scope="module")
-def cycles(tmp_path_factory):
+def _render_cycles(d, params, samples):
+    """Two Cycles renders (seeds 1, 2) of params: (mean image, per-pixel noise = half difference)."""
     exe = _bpy_python()
     if exe is None:
         pytest.skip("no Python with the bpy wheel (set FCLOUDS_BPY_PYTHON)")
-    d = tmp_path_factory.mktemp("cycles")
-    samples = int(os.environ.get("FCLOUDS_CYCLES_SAMPLES", "512"))
     imgs = []
     for seed in (1, 2):
-        params = {"width": W, "height": H, "camera_matrix": CAM.tolist(), "fov_y_deg": FOV,
-                  "radii": RADII, "sigma": SIGMA, "albedo": ALBEDO, "g": G, "sun_direction": SUN_DIR,
-                  "irradiance": E, "samples": samples, "seed": seed}
+        p = dict(params, samples=samples, seed=seed)
         pj = d / f"params{seed}.json"
-        pj.write_text(json.dumps(params))
+        pj.write_text(json.dumps(p))
         out = d / f"cycles{seed}.npy"
         env = dict(os.environ, HOME=str(d))          # isolated Blender user config
         r = subprocess.run([exe, str(HERE / "cycles_crosscheck_scene.py"), str(pj), str(out)],
@@ -82,6 +81,18 @@ def cycles(tmp_path_factory):
     mean = 0.5 * (a + b)
     noise = 0.5 * np.abs(a - b)          # ~ standard deviation of the mean image, per pixel
     return mean, noise
+
+
+def _samples():
+    return int(os.environ.get("FCLOUDS_CYCLES_SAMPLES", "512"))
+
+
+@pytest.fixture(scope="module")
+def cycles(tmp_path_factory):
+    params = {"width": W, "height": H, "camera_matrix": CAM.tolist(), "fov_y_deg": FOV,
+              "radii": RADII, "sigma": SIGMA, "albedo": ALBEDO, "g": G, "sun_direction": SUN_DIR,
+              "irradiance": E}
+    return _render_cycles(tmp_path_factory.mktemp("cycles"), params, _samples())
 
 
 def camera_rays(sub=4):
@@ -197,3 +208,65 @@ def test_render_scene_matches_cycles(cycles):
                     "set renderer.SUPPORTED_LIGHTS once they are supported)")
     cyc, noise = cycles
     check("render_scene", ours, cyc, noise)
+
+
+# -------------------------------------------------------------------------------------------------
+# Second cloud: density varying with F (soft edge and one bulge)
+
+SOFT_SIGMA, SOFT_EDGE, SOFT_ALBEDO, SOFT_G = 3.0, 0.35, 0.9, 0.5
+SOFT_PERTS = [{"center": [0.45, 0.0, 0.35], "radii": [0.55, 0.5, 0.45], "amplitude": -1.5}]
+
+
+def soft_F(p):
+    """F of the soft cloud from docs/scene-format.md: ellipsoid + a bulge (negative amplitude)."""
+    F = ((p / np.array(RADII)) ** 2).sum(-1) - 1.0
+    for pt in SOFT_PERTS:
+        q = 1.0 - (((p - np.array(pt["center"])) / np.array(pt["radii"])) ** 2).sum(-1)
+        F = F + pt["amplitude"] * np.maximum(q, 0.0) ** 3
+    return F
+
+
+def soft_box():
+    """Half extents of a box enclosing F <= 0 (sampled finely, + 5 % and a margin)."""
+    g = np.linspace(-2.0, 2.0, 161)
+    p = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    inside = p[soft_F(p) <= 0]
+    return (np.abs(inside).max(0) * 1.05 + 0.05).tolist()
+
+
+@pytest.fixture(scope="module")
+def cycles_soft(tmp_path_factory):
+    params = {"width": W, "height": H, "camera_matrix": CAM.tolist(), "fov_y_deg": FOV,
+              "radii": RADII, "sigma": SOFT_SIGMA, "albedo": SOFT_ALBEDO, "g": SOFT_G,
+              "sun_direction": SUN_DIR, "irradiance": E, "edge": SOFT_EDGE,
+              "perturbations": SOFT_PERTS, "box": soft_box()}
+    return _render_cycles(tmp_path_factory.mktemp("cycles_soft"), params, _samples())
+
+
+def soft_scene(spp=16):
+    sc = crosscheck_scene(spp)
+    sc["objects"] = [{"name": "soft", "primitive": {"type": "ellipsoid", "radii": RADII},
+                      "perturbations": SOFT_PERTS,
+                      "material": {"type": "volume", "density": SOFT_SIGMA, "edge": SOFT_EDGE,
+                                   "albedo": [SOFT_ALBEDO] * 3, "phase_g": SOFT_G}}]
+    return sc
+
+
+def test_soft_edged_perturbed_cloud_matches_cycles(cycles_soft):
+    """sigma = sigma0 clamp(-F/w, 0, 1), F an ellipsoid with one bulge, albedo 0.9, g = 0.5.
+
+    Cycles computes the same density with math nodes from the object-space position
+    (tests/cycles_crosscheck_scene.py), so the comparison checks our F, soft edge, perturbation and
+    albedo conventions as well as the light.  Same bounds as the hard-edged cloud (check()): beyond
+    Cycles' measured noise, 1.5 % on the total and 2 % RMSE/mean in the interior -- our documented
+    light-grid error (docs/lighting.md: RMS dT 0.0014 at the light tolerance 0.01 render_scene
+    uses) plus the marching tolerance -- and 8 % over all pixels (faint rim pixels, 16 samples per
+    pixel against Cycles' 512).  Measured (512 samples): total 0.15 % (noise 0.01 %), interior
+    1.8 % (noise 0.6 %), all pixels 6.1 % (noise 1.9 %)."""
+    import fclouds
+    from fclouds import scene as scene_mod
+    cyc, noise = cycles_soft
+    assert cyc.mean() > 1e-3                         # the cloud is really lit and in view
+    res = fclouds.render_scene(scene_mod.validate(soft_scene()))
+    ours = np.asarray(res.rgba[..., :3], dtype=np.float64)
+    check("render_scene (soft, perturbed)", ours, cyc, noise)

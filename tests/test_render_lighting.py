@@ -1,0 +1,541 @@
+"""Issue 3 end to end through ``render_scene``: fog, layered atmosphere, fog + cloud, sun and point
+lights, shadows, albedo ramps -- each against a truth computed here from the formulas of
+docs/scene-format.md and docs/lighting.md (analytic ray geometry, closed forms, brute-force
+integration), never against the renderer's own modules."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fclouds import render_scene
+from fclouds import scene as sc
+
+from reference import look_at, pixel_rays
+
+
+def make(camera, objects, lights=(), **extra):
+    data = {"format": "functional-clouds", "version": 1, "camera": camera, "objects": list(objects),
+            "lights": list(lights), "render": {"transmittance_epsilon": 0.0}}
+    for k, v in extra.items():
+        if k == "render":
+            data["render"].update(v)
+        else:
+            data[k] = v
+    return data
+
+
+def validate(data, base_dir=None):
+    return sc.validate(data, base_dir=base_dir)
+
+
+def rgb_of(res):
+    return res.rgba[..., :3].astype(np.float64).reshape(-1, 3)
+
+
+def translate(c):
+    return [[1, 0, 0, c[0]], [0, 1, 0, c[1]], [0, 0, 1, c[2]], [0, 0, 0, 1]]
+
+
+def hg(cos, g):
+    """Henyey-Greenstein phase (docs/lighting.md), cos = dot(light travel dir, -ray dir)."""
+    return (1 - g * g) / (4 * math.pi * (1 + g * g - 2 * g * cos) ** 1.5)
+
+
+def ellipsoid_span(o, d, radii, centre=(0, 0, 0)):
+    """Entry/exit parameters (t0, t1) of lines o + t d through an axis-aligned ellipsoid;
+    t0 = t1 = 0 where they miss."""
+    R = np.asarray(radii, float)
+    oo = (o - np.asarray(centre, float)) / R
+    dd = d / R
+    a = (dd * dd).sum(1)
+    b = 2 * (oo * dd).sum(1)
+    c = (oo * oo).sum(1) - 1
+    disc = b * b - 4 * a * c
+    q = np.sqrt(np.maximum(disc, 0))
+    hit = disc > 0
+    return np.where(hit, (-b - q) / (2 * a), 0.0), np.where(hit, (-b + q) / (2 * a), 0.0)
+
+
+def flat(color):
+    return {"type": "surface", "color": list(color), "shading": "flat"}
+
+
+def ground_plane(material, z_top=0.5, half=100.0):
+    """z <= 0 half-space clipped by a box: its surface is the plane z = 0."""
+    return {"name": "ground", "primitive": {"type": "plane", "normal": [0, 0, 1], "offset": 0},
+            "bounds": {"min": [-half, -half, -1], "max": [half, half, z_top]}, "material": material}
+
+
+# -------------------------------------------------------------------------------------------------
+# 1. fog over a flat surface and over the background
+
+FOG_COLOR = [0.6, 0.7, 0.8]
+FOGS = {
+    "linear": {"type": "linear", "color": FOG_COLOR, "start": 5.0, "end": 20.0},
+    "linear-step": {"type": "linear", "color": FOG_COLOR, "start": 10.3, "end": 10.3},
+    "exp": {"type": "exp", "color": FOG_COLOR, "start": 3.0, "density": 0.1},
+    "exp2": {"type": "exp2", "color": FOG_COLOR, "start": 2.0, "density": 0.08},
+}
+
+
+def fog_transmittance(fog, d):
+    """f(d) of docs/lighting.md: the fraction of the object's colour that survives."""
+    a, b = fog["start"], fog["end"]
+    if fog["type"] == "linear":
+        if a == b:
+            return np.where(d < a, 1.0, 0.0)
+        return np.clip((b - d) / (b - a), 0, 1)
+    x = fog["density"] * np.maximum(d - a, 0)
+    return np.exp(-x) if fog["type"] == "exp" else np.exp(-x * x)
+
+
+def fog_blend(fog, d, colour):
+    f = fog_transmittance(fog, d)[:, None]
+    return f * colour + (1 - f) * np.asarray(fog["color"])
+
+
+@pytest.mark.parametrize("fogname", sorted(FOGS))
+def test_fog_in_front_of_a_tilted_plane_orthographic(fogname):
+    """Orthographic camera straight down from z = 10 onto the plane z = -(0.3 x + 0.2 y): the
+    distance along each pixel ray is d = 10 + 0.3 x + 0.2 y (7.6 ... 12.4, so the linear step at
+    10.3 cuts through the image)."""
+    fog = dict(FOGS[fogname])
+    cam = {"type": "orthographic", "ortho_height": 8.0, "width": 32, "height": 24,
+           "matrix_world": look_at((0, 0, 10), (0, 0, 0), (0, 1, 0)), "near": 0.0, "far": 100.0}
+    plane = {"primitive": {"type": "plane", "normal": [0.3, 0.2, 1.0], "offset": 0.0},
+             "bounds": {"min": [-50, -50, -20], "max": [50, 50, 5]}, "material": flat([0.2, 0.5, 0.1])}
+    scene = validate(make(cam, [plane], background=[1, 0, 1], atmosphere={"fog": fog}))
+    fog = scene["atmosphere"]["fog"]
+    o, d, _ = pixel_rays(scene["camera"])
+    dist = 10 + 0.3 * o[:, 0] + 0.2 * o[:, 1]
+    want = fog_blend(fog, dist, np.array([0.2, 0.5, 0.1]))
+    res = render_scene(scene)
+    assert np.abs(rgb_of(res) - want).max() <= 1e-5
+    if fogname == "linear-step":
+        f = fog_transmittance(fog, dist)
+        assert 0 < f.sum() < len(f)                     # the step is really in view
+
+
+@pytest.mark.parametrize("fogname", sorted(FOGS))
+def test_fog_perspective_ground_and_sky(fogname):
+    """Perspective view of the ground plane z = 0 (d varies per pixel); rays that miss it within
+    the far clip see the background through fog at D = far / (depth per unit length)."""
+    fog = dict(FOGS[fogname])
+    far = 30.0
+    cam = {"type": "perspective", "fov_y_deg": 50.0, "width": 32, "height": 24,
+           "matrix_world": look_at((0, -10, 3), (0, 0, 0.5)), "near": 0.01, "far": far}
+    ground, bg = [0.2, 0.5, 0.1], [0.1, 0.2, 0.9]
+    scene = validate(make(cam, [ground_plane(flat(ground))], background=bg,
+                          atmosphere={"fog": fog}))
+    fog = scene["atmosphere"]["fog"]
+    o, d, dpl = pixel_rays(scene["camera"])
+    t = np.where(d[:, 2] < 0, -o[:, 2] / np.minimum(d[:, 2], -1e-12), np.inf)
+    hit = t * dpl <= far
+    D = np.where(hit, t, far / dpl)
+    want = fog_blend(fog, D, np.where(hit[:, None], ground, bg))
+    res = render_scene(scene)
+    band = np.abs(t * dpl - far) < 0.3                  # rays grazing the far clip on the ground
+    assert hit.sum() > 100 and (~hit).sum() > 100
+    assert np.abs(rgb_of(res) - want)[~band].max() <= 1e-5
+
+
+@pytest.mark.parametrize("fogname", sorted(FOGS))
+def test_fog_over_the_background_without_objects(fogname):
+    fog = dict(FOGS[fogname])
+    far = 14.0
+    cam = {"type": "perspective", "fov_y_deg": 60.0, "width": 24, "height": 16,
+           "matrix_world": look_at((0, 0, 0), (1, 2, 0.5)), "near": 0.01, "far": far}
+    bg = np.array([0.1, 0.2, 0.9])
+    scene = validate(make(cam, [], background=bg.tolist(), atmosphere={"fog": fog}))
+    fog = scene["atmosphere"]["fog"]
+    _, _, dpl = pixel_rays(scene["camera"])
+    D = far / dpl                       # 14 ... 18.6 along the rays: the linear step is beyond
+    want = fog_blend(fog, D, bg)
+    res = render_scene(scene)
+    assert np.abs(rgb_of(res) - want).max() <= 1e-5
+
+
+# -------------------------------------------------------------------------------------------------
+# 2. layered atmosphere
+
+LAYERS = {
+    # (altitude, colour, attenuation); the ground is at z = 0, the eye near z = 8
+    "two-layers": [(0.5, [0.9, 0.3, 0.2], 0.05), (2.5, [0.3, 0.8, 0.4], 0.3), (5.0, [0.2, 0.3, 0.9], 0.1)],
+    "three-layers": [(0.5, [0.9, 0.3, 0.2], 0.05), (2.0, [0.3, 0.8, 0.4], 0.3),
+                     (4.0, [0.2, 0.3, 0.9], 0.1), (6.0, [1.0, 1.0, 1.0], 0.2)],
+    "sharp-step": [(0.5, [0.9, 0.3, 0.2], 0.05), (3.0, [0.3, 0.8, 0.4], 0.3),
+                   (3.0, [0.2, 0.3, 0.9], 0.02), (6.0, [1.0, 1.0, 1.0], 0.2)],
+}
+
+
+def layer_ac(z, layers):
+    """a(z), c(z) of docs/lighting.md: linear between entries, a = 0 outside the list."""
+    a = np.zeros(len(z))
+    c = np.zeros((len(z), 3))
+    for (z0, c0, a0), (z1, c1, a1) in zip(layers[:-1], layers[1:]):
+        if z1 <= z0:
+            continue                                  # equal altitudes: a sharp step
+        m = (z >= z0) & (z < z1)
+        w = (z[m] - z0) / (z1 - z0)
+        a[m] = a0 + (a1 - a0) * w
+        c[m] = np.asarray(c0) + (np.asarray(c1) - np.asarray(c0)) * w[:, None]
+    return a, c
+
+
+def layers_ode(o, d, t_end, L_end, layers, n=10000):
+    """dL/ds = -a(z(s)) (L - c(z(s))) from the surface (s = t_end) back to the eye (s = 0), each
+    step with a, c frozen at its midpoint (exact exponential update)."""
+    L = np.array(L_end, dtype=float)
+    ds = t_end / n
+    for k in range(n):
+        s = t_end - (k + 0.5) * ds
+        a, c = layer_ac(o[:, 2] + s * d[:, 2], layers)
+        L = c + (L - c) * np.exp(-a * ds)[:, None]
+    return L
+
+
+LAYER_CAMERAS = {
+    "orthographic-oblique": {"type": "orthographic", "ortho_height": 6.0, "width": 24, "height": 18,
+                             "matrix_world": look_at((0, -10, 8), (0, 0, 0)), "near": 0.0, "far": 100.0},
+    "perspective": {"type": "perspective", "fov_y_deg": 40.0, "width": 24, "height": 18,
+                    "matrix_world": look_at((1, -9, 8), (0, 0, 0)), "near": 0.01, "far": 100.0},
+}
+
+
+@pytest.mark.parametrize("camname", sorted(LAYER_CAMERAS))
+@pytest.mark.parametrize("layername", sorted(LAYERS))
+def test_layered_atmosphere_matches_ode(layername, camname):
+    layers = LAYERS[layername]
+    ground = np.array([0.2, 0.5, 0.1])
+    atm = {"layers": [{"altitude": z, "color": c, "attenuation": a} for z, c, a in layers]}
+    scene = validate(make(LAYER_CAMERAS[camname], [ground_plane(flat(ground))], atmosphere=atm))
+    o, d, _ = pixel_rays(scene["camera"])
+    t = -o[:, 2] / d[:, 2]
+    want = layers_ode(o, d, t, np.tile(ground, (len(o), 1)), layers)
+    res = render_scene(scene)
+    got = rgb_of(res)
+    assert np.abs(got - ground).max() > 0.1                  # the layers do something
+    # the ODE's own error (midpoint a, c; ~ a ds |dc| at the sharp step) is below 2e-5
+    assert np.abs(got - want).max() <= 1e-4
+
+
+def test_no_atmosphere_outside_the_layer_list():
+    """Layers entirely above the eye, or entirely below the ground: no effect at all."""
+    ground = np.array([0.2, 0.5, 0.1])
+    cam = LAYER_CAMERAS["orthographic-oblique"]
+    for alts in ((20.0, 30.0), (-6.0, -1.0)):
+        atm = {"layers": [{"altitude": alts[0], "color": [1, 1, 1], "attenuation": 0.5},
+                          {"altitude": alts[1], "color": [1, 0, 0], "attenuation": 0.8}]}
+        res = render_scene(validate(make(cam, [ground_plane(flat(ground))], atmosphere=atm)))
+        assert np.abs(rgb_of(res) - ground).max() <= 1e-6
+
+
+# -------------------------------------------------------------------------------------------------
+# 3. fog + cloud
+
+@pytest.mark.parametrize("path", ["exact", "marched"])
+def test_cloud_in_exp_fog_in_front_of_a_wall(path):
+    """Homogeneous hard-edged ellipsoid (albedo, emission, ambient light) inside exp fog, a flat
+    wall y = 3 behind.  Brute force: L = Int f T j ds + Int -f' c_fog T ds + f(D) T(D) wall,
+    midpoint rule with 20000 steps.  ``marched``: a sun of irradiance 0 makes the light vary in
+    space, which switches the renderer to its marched Z-scan (same radiance)."""
+    R = np.array([1.5, 1.0, 1.0])
+    sigma, alb, em = 1.2, np.array([0.9, 0.8, 0.6]), np.array([0.0, 0.1, 0.3])
+    amb, wall_c = np.array([0.8, 0.9, 1.0]), np.array([0.9, 0.4, 0.1])
+    fog = {"type": "exp", "color": [0.6, 0.7, 0.8], "start": 2.0, "density": 0.08}
+    cam = {"type": "perspective", "fov_y_deg": 40.0, "width": 32, "height": 24,
+           "matrix_world": look_at((0.5, -8, 1), (0, 0, 0)), "near": 0.01, "far": 100.0}
+    wall = {"primitive": {"type": "plane", "normal": [0, -1, 0], "offset": -3.0},     # y >= 3
+            "bounds": {"min": [-100, 0, -100], "max": [100, 10, 100]}, "material": flat(wall_c)}
+    cloud = {"primitive": {"type": "ellipsoid", "radii": R.tolist()},
+             "material": {"type": "volume", "density": sigma, "albedo": alb.tolist(),
+                          "emission": em.tolist()}}
+    lights = [{"type": "ambient", "color": amb.tolist()}]
+    if path == "marched":
+        lights.append({"type": "sun", "direction": [0, 0, -1], "irradiance": 0.0})
+    scene = validate(make(cam, [wall, cloud], lights, atmosphere={"fog": fog}))
+    res = render_scene(scene)
+    assert res.stats["mode"] == path
+    o, d, _ = pixel_rays(scene["camera"])
+    D = (3 - o[:, 1]) / d[:, 1]
+    n = 20000
+    ds = D / n
+    T = np.ones(len(o))
+    L = np.zeros((len(o), 3))
+    j = em + alb * sigma * amb
+    for k in range(n):
+        s = (k + 0.5) * ds
+        inside = (((o + s[:, None] * d) / R) ** 2).sum(1) <= 1
+        f = np.exp(-fog["density"] * np.maximum(s - fog["start"], 0))
+        minus_df = np.where(s > fog["start"], fog["density"] * f, 0.0)
+        dtau = sigma * inside * ds
+        Tm = T * np.exp(-0.5 * dtau)
+        L += (ds * Tm)[:, None] * (f[:, None] * inside[:, None] * j + minus_df[:, None] * fog["color"])
+        T *= np.exp(-dtau)
+    L += (fog_transmittance(scene["atmosphere"]["fog"], D) * T)[:, None] * wall_c
+    t0, t1 = ellipsoid_span(o, d, R)
+    assert (t1 > t0).sum() > 50                             # the cloud is in view
+    # brute-force error: a hard edge inside a step of <= 5e-4 times sigma j ~ 1e-3 at most
+    assert np.abs(rgb_of(res) - L).max() <= 1e-3
+
+
+# -------------------------------------------------------------------------------------------------
+# 4. sun-lit homogeneous slab: single scattering in closed form
+
+SLAB_H, SLAB_SIGMA, SLAB_ALBEDO, SLAB_G, SLAB_E = 0.6, 2.0, 0.9, 0.5, 3.0
+
+
+@pytest.mark.parametrize("jitter", [
+    False,
+    pytest.param(True, marks=pytest.mark.xfail(strict=True, reason=(
+        "renderer bug: with render.jitter (the default) the marched Z-scan shifts ALL steps of a ray "
+        "by one per-pixel offset (renderer._marched_volumes: ts = bnd[:, :-1] + jit[rows, None] * "
+        "step), so the in-scattering quadrature error is first order, ~(jit - 1/2) h dS/ds, not the "
+        "quadratic midpoint error object_step() assumes: per-pixel errors up to 3.4 % (RMS 1.6 %) "
+        "for tolerance 1e-3, against 0.7 % (RMS 0.3 %) with jitter off"))),
+])
+@pytest.mark.parametrize("sun_zenith_deg", [30.0, 55.0])
+def test_sunlit_slab_single_scattering_closed_form(sun_zenith_deg, jitter):
+    """Slab 4 x 4 x H (plane z <= H/2 clipped by a box, bottom face z = -H/2), sun with zenith
+    angle theta_s (mu_s = cos theta_s), orthographic camera with view cosine mu_v.
+
+    At depth u below the top face a point is reached by sunlight through a path u / mu_s (for
+    pixels far enough from the sides), and is seen through u / mu_v; along the camera ray
+    ds = du / mu_v, so single scattering gives
+
+        L = Int_0^H albedo sigma p(theta) E exp(-sigma u (1/mu_s + 1/mu_v)) du / mu_v
+          = albedo sigma p(theta) E / mu_v * (1 - exp(-k H)) / k,   k = sigma (1/mu_s + 1/mu_v),
+
+    p the HG phase at cos theta = dot(sun travel dir, -view dir); black background.
+
+    Tolerance: docs/lighting.md's shadow-grid error for a hard edge (the top face, crossed by
+    every sun ray) is at most sigma0 h_along / 4 in optical depth, h_along = 1.5 h with h the
+    light-grid spacing the render reports (stats["light_grid_spacing"]); the pixel is linear in
+    the light's transmittance, so its relative error is at most that (~1 %), plus 0.5 % for the
+    along-ray quadrature at the render tolerance 1e-3 (a few samples' worth of its target RMSE).
+    The mean over pixels (bias) must be within 0.3 %."""
+    alpha = math.radians(20.0)
+    vdir = np.array([0.0, math.sin(alpha), -math.cos(alpha)])
+    cam = {"type": "orthographic", "ortho_height": 3.0, "width": 32, "height": 24,
+           "matrix_world": look_at(tuple(-6 * vdir), (0, 0, 0)), "near": 0.0, "far": 100.0}
+    slab = {"primitive": {"type": "plane", "normal": [0, 0, 1], "offset": SLAB_H / 2},
+            "bounds": {"min": [-2, -2, -SLAB_H / 2], "max": [2, 2, SLAB_H]},
+            "material": {"type": "volume", "density": SLAB_SIGMA, "albedo": [SLAB_ALBEDO] * 3,
+                         "phase_g": SLAB_G}}
+    ts = math.radians(sun_zenith_deg)
+    sun = np.array([0.8 * math.sin(ts), 0.6 * math.sin(ts), -math.cos(ts)])
+    scene = validate(make(cam, [slab], [{"type": "sun", "direction": sun.tolist(),
+                                         "irradiance": SLAB_E}], render={"jitter": jitter}))
+    res = render_scene(scene)
+    o, d, _ = pixel_rays(scene["camera"])
+    mu_v, mu_s = -d[:, 2], math.cos(ts)
+    top = o + ((SLAB_H / 2 - o[:, 2]) / d[:, 2])[:, None] * d
+    bottom = o + ((-SLAB_H / 2 - o[:, 2]) / d[:, 2])[:, None] * d
+    sun_entry = bottom - (SLAB_H / mu_s) * sun      # where the sun ray to the bottom point enters
+    lim = 2 - 0.05
+    ok = np.ones(len(o), dtype=bool)
+    for p in (top, bottom, sun_entry):
+        ok &= np.all(np.abs(p[:, :2]) < lim, axis=1)
+    k = SLAB_SIGMA * (1 / mu_s + 1 / mu_v)
+    want = SLAB_ALBEDO * SLAB_SIGMA * hg(-(d @ sun), SLAB_G) * SLAB_E / mu_v * (-np.expm1(-k * SLAB_H)) / k
+    got = rgb_of(res)
+    assert ok.sum() > 300
+    rel = got[ok] / want[ok, None] - 1
+    h_along = 1.5 * res.stats["light_grid_spacing"]
+    bound = SLAB_SIGMA * h_along / 4 + 0.005
+    assert abs(rel.mean()) <= 0.003
+    assert np.abs(rel).max() <= bound
+
+
+# -------------------------------------------------------------------------------------------------
+# 5. point light
+
+@pytest.mark.parametrize("radius", [0.0, 0.5])
+def test_point_light_on_a_diffuse_surface(radius):
+    """Diffuse-only phong ground under a point light, seen straight down: radiance
+    diffuse colour I cos / (pi (d^2 + r^2)), I = P / (4 pi) (docs/lighting.md; r = 0 is I/d^2)."""
+    col, kd, P, Lp = np.array([0.8, 0.6, 0.3]), 0.7, 500.0, np.array([0.4, -0.3, 1.5])
+    cam = {"type": "orthographic", "ortho_height": 4.0, "width": 24, "height": 18,
+           "matrix_world": look_at((0, 0, 10), (0, 0, 0), (0, 1, 0)), "near": 0.0, "far": 100.0}
+    mat = {"type": "surface", "color": col.tolist(), "shading": "phong", "ambient": 0.0,
+           "diffuse": kd, "specular": 0.0}
+    scene = validate(make(cam, [ground_plane(mat, z_top=1.0, half=10.0)],
+                          [{"type": "point", "position": Lp.tolist(), "power": P, "radius": radius}]))
+    res = render_scene(scene)
+    o, d, _ = pixel_rays(scene["camera"])
+    X = o - (o[:, 2] / d[:, 2])[:, None] * d
+    v = Lp - X
+    dist = np.linalg.norm(v, axis=1)
+    cos = v[:, 2] / dist
+    want = kd * col * (P / (4 * math.pi) / (dist ** 2 + radius ** 2) * cos / math.pi)[:, None]
+    assert np.abs(rgb_of(res) / want - 1).max() <= 1e-5
+
+
+def test_point_lit_volume_matches_single_scattering_march():
+    """A homogeneous ellipsoid (sigma 0.6, albedo 0.8, g 0.3) lit by a point light outside it.
+    Brute force per pixel: 2000 midpoint steps over the analytic chord, at each the light's
+    attenuation exp(-sigma * chord of the segment light -> point) computed exactly (line /
+    ellipsoid intersection), I/d^2 with I = P/(4 pi), HG phase.
+
+    Tolerance: docs/lighting.md's point-light grid (max |dT| 0.028, RMS 0.0012 at the light
+    tolerance 0.01 render_scene uses) plus the marching error: RMSE <= 1.5 % of the mean, max
+    error <= 3 % of the brightest pixel."""
+    R, sigma, g, alb = np.array([1.5, 1.0, 0.8]), 0.6, 0.3, 0.8
+    Lp, P = np.array([2.2, -1.0, 1.4]), 800.0
+    cam = {"type": "perspective", "fov_y_deg": 25.0, "width": 32, "height": 24,
+           "matrix_world": look_at((0.5, -7, 1.5), (0, 0, 0)), "near": 0.01, "far": 100.0}
+    cloud = {"primitive": {"type": "ellipsoid", "radii": R.tolist()},
+             "material": {"type": "volume", "density": sigma, "albedo": [alb] * 3, "phase_g": g}}
+    scene = validate(make(cam, [cloud], [{"type": "point", "position": Lp.tolist(), "power": P}]))
+    res = render_scene(scene)
+    o, d, _ = pixel_rays(scene["camera"])
+    t0, t1 = ellipsoid_span(o, d, R)
+    n = 2000
+    h = (t1 - t0) / n
+    L = np.zeros(len(o))
+    I = P / (4 * math.pi)
+    for k in range(n):
+        X = o + (t0 + (k + 0.5) * h)[:, None] * d
+        v = X - Lp
+        dist = np.linalg.norm(v, axis=1)
+        u = v / dist[:, None]
+        a0, a1 = ellipsoid_span(np.broadcast_to(Lp, X.shape), u, R)
+        chord = np.clip(np.minimum(a1, dist) - np.maximum(a0, 0), 0, None)
+        S = I / dist ** 2 * hg(-(d * u).sum(1), g) * np.exp(-sigma * chord)
+        L += alb * sigma * S * np.exp(-sigma * (k + 0.5) * h) * h
+    got = rgb_of(res)[:, 0]
+    hit = t1 > t0
+    assert hit.sum() > 200
+    assert math.sqrt(((got - L)[hit] ** 2).mean()) <= 0.015 * L[hit].mean()
+    assert np.abs(got - L).max() <= 0.03 * L.max()
+
+
+# -------------------------------------------------------------------------------------------------
+# 6. shadows
+
+SH_COL, SH_KD, SH_KA, SH_AMB, SH_E = np.array([0.8, 0.6, 0.3]), 0.7, 0.5, np.array([0.2, 0.3, 0.4]), 2.0
+SH_SUN = np.array([0.8, 0.3, -1.0]) / np.linalg.norm([0.8, 0.3, -1.0])
+SH_CAM = {"type": "orthographic", "ortho_height": 4.0, "width": 32, "height": 24,
+          "matrix_world": look_at((0, 0, 10), (0, 0, 0), (0, 1, 0)), "near": 0.0, "far": 100.0}
+
+
+def shadow_lights():
+    return [{"type": "ambient", "color": SH_AMB.tolist()},
+            {"type": "sun", "direction": SH_SUN.tolist(), "irradiance": SH_E}]
+
+
+def phong_ground():
+    return ground_plane({"type": "surface", "color": SH_COL.tolist(), "shading": "phong",
+                         "ambient": SH_KA, "diffuse": SH_KD, "specular": 0.0}, half=10.0)
+
+
+def ground_points(scene):
+    o, d, _ = pixel_rays(scene["camera"])
+    return o, d, o - (o[:, 2] / d[:, 2])[:, None] * d
+
+
+NO_VOLUME_SHADOW = (
+    "renderer bug: opaque surfaces cast sun shadows only inside the volumes' world box -- "
+    "renderer._Renderer.__init__ builds LightRig with density=None and the box of the volumes only "
+    "(cscene.world_box(('volume',))), and LightRig builds no light grids without volumes "
+    "(has_volume False) and clamps lookups outside the box to tau = 0; so a sphere between the sun "
+    "and the ground casts no shadow (shadowed pixels get the full ambient + diffuse radiance)")
+
+
+@pytest.mark.parametrize("volume", [
+    pytest.param("none", marks=pytest.mark.xfail(strict=True, reason=NO_VOLUME_SHADOW)),
+    pytest.param("faint-elsewhere", marks=pytest.mark.xfail(strict=True, reason=NO_VOLUME_SHADOW)),
+    "faint-around-the-sphere",
+])
+def test_opaque_sphere_shadows_the_ground(volume):
+    """A flat-shaded opaque sphere between the sun and a diffuse phong ground: inside the analytic
+    shadow (ground points whose ray toward the sun passes within the radius of the centre) the
+    radiance is the ambient term ambient colour A only, outside it ambient + diffuse colour E
+    cos / pi; pixels within 0.1 of the shadow's edge and pixels that see the sphere are skipped.
+    ``volume`` adds an (invisible, sigma 1e-6) volume to the scene: none, a tiny one far away, or
+    one enclosing the sphere."""
+    C, Rs = np.array([-0.8, -0.1, 1.2]), 0.5
+    ball = {"primitive": {"type": "ellipsoid", "radii": [Rs] * 3}, "matrix_world": translate(C),
+            "material": flat([1, 1, 1])}
+    objs = [phong_ground(), ball]
+    if volume != "none":
+        vc, vr = ((3, 3, 3), 0.1) if volume == "faint-elsewhere" else (C, 1.0)
+        objs.append({"primitive": {"type": "ellipsoid", "radii": [vr] * 3},
+                     "matrix_world": translate(vc), "material": {"type": "volume", "density": 1e-6}})
+    scene = validate(make(SH_CAM, objs, shadow_lights()))
+    res = render_scene(scene)
+    o, d, X = ground_points(scene)
+    w = C - X
+    miss = np.linalg.norm(w + (-(w @ SH_SUN))[:, None] * SH_SUN, axis=1)   # centre to sun ray
+    sees_ball = np.linalg.norm(np.cross(C - o, d), axis=1) < Rs + 0.05
+    if volume == "faint-elsewhere":
+        sees_ball |= np.linalg.norm(np.cross(np.array([3, 3, 3]) - o, d), axis=1) < 0.15
+    shadow = (miss < Rs - 0.1) & ~sees_ball
+    lit = (miss > Rs + 0.1) & ~sees_ball
+    base = SH_KA * SH_COL * SH_AMB
+    full = base + SH_KD * SH_COL * SH_E * (-SH_SUN[2]) / math.pi
+    got = rgb_of(res)
+    assert shadow.sum() >= 10 and lit.sum() > 500
+    assert np.abs(got[lit] - full).max() <= 1e-5
+    assert np.abs(got[shadow] - base).max() <= 1e-3
+
+
+def test_cloud_shadow_on_the_ground_is_its_transmittance():
+    """A dense homogeneous ellipsoid (sigma 1.5) between the sun and a diffuse phong ground: the
+    ground's direct term is scaled by T = exp(-sigma * chord along the sun direction), the chord
+    computed analytically; pixels whose view ray crosses the cloud are skipped.
+
+    Tolerance (docs/lighting.md): each of the two hard-edge crossings of a sun ray errs by at
+    most sigma0 h_along / 4 in optical depth (h_along = 1.5 x the reported grid spacing), so
+    |dT| <= 2 sigma0 h_along / 4 (+ 0.002) away from the shadow's rim; on the rim (chord < 0.2,
+    where the grid's trilinear lookup blurs the edge across a cell) the documented max |dT| of the
+    sharpest shadow edges, 0.03."""
+    C, R, sigma = np.array([-0.7, -0.2, 1.5]), np.array([0.9, 0.7, 0.5]), 1.5
+    cloud = {"primitive": {"type": "ellipsoid", "radii": R.tolist()}, "matrix_world": translate(C),
+             "material": {"type": "volume", "density": sigma}}
+    scene = validate(make(SH_CAM, [phong_ground(), cloud], shadow_lights()))
+    res = render_scene(scene)
+    o, d, X = ground_points(scene)
+    v0, v1 = ellipsoid_span(o, d, R, C)
+    a0, a1 = ellipsoid_span(X, np.broadcast_to(-SH_SUN, X.shape), R, C)
+    chord = a1 - a0
+    T = np.exp(-sigma * chord)
+    ok = v1 == v0
+    base = SH_KA * SH_COL * SH_AMB
+    direct = SH_KD * SH_COL * SH_E * (-SH_SUN[2]) / math.pi
+    T_got = ((rgb_of(res) - base) / direct).mean(1)
+    assert (ok & (chord > 0.5)).sum() >= 20 and T[ok & (chord > 0)].min() < 0.3
+    rim = (chord > 0) & (chord < 0.2)
+    bound = 2 * sigma * 1.5 * res.stats["light_grid_spacing"] / 4 + 0.002
+    assert np.abs(T_got - T)[ok & ~rim].max() <= bound
+    assert np.abs(T_got - T)[ok].max() <= 0.03
+
+
+# -------------------------------------------------------------------------------------------------
+# 7. albedo ramp over a grid texture
+
+@pytest.mark.parametrize("mode", ["proportional", "inverse"])
+def test_albedo_ramp_takes_the_colour_at_the_texture_value(tmp_path, mode):
+    """A grid texture of constant value t = 0.4: density sigma0 t (or sigma0 (1 - t)), albedo =
+    ramp(t) = (0.2, 0.8, 0) (the ramp's parameter is t in both modes); under white ambient light the
+    radiance is albedo (1 - T), T = exp(-density chord)."""
+    t = 0.4
+    np.save(tmp_path / "t.npy", np.full((4, 4, 4), t))
+    ramp = {"ramp": [[0.0, [1, 0, 0]], [0.5, [0, 1, 0]], [1.0, [0, 0, 1]]]}
+    R, sigma0 = np.array([1.5, 1.0, 0.8]), 2.0
+    cloud = {"primitive": {"type": "ellipsoid", "radii": R.tolist()},
+             "material": {"type": "volume", "density": sigma0, "albedo": ramp, "texture_mode": mode,
+                          "texture": {"type": "grid", "file": "t.npy", "size": [1, 1, 1]}}}
+    cam = {"type": "perspective", "fov_y_deg": 35.0, "width": 24, "height": 18,
+           "matrix_world": look_at((0.5, -6, 1), (0, 0, 0)), "near": 0.01, "far": 100.0}
+    scene = validate(make(cam, [cloud], [{"type": "ambient", "color": [1, 1, 1]}]), base_dir=tmp_path)
+    res = render_scene(scene, base_dir=tmp_path)
+    o, d, _ = pixel_rays(scene["camera"])
+    t0, t1 = ellipsoid_span(o, d, R)
+    k = t if mode == "proportional" else 1 - t
+    a = -np.expm1(-sigma0 * k * (t1 - t0))
+    want = a[:, None] * np.array([0.2, 0.8, 0.0])
+    assert (t1 > t0).sum() > 60
+    assert np.abs(rgb_of(res) - want).max() <= 2e-3
+    assert np.abs(res.rgba[..., 3].ravel() - a).max() <= 2e-3
