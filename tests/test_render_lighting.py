@@ -288,12 +288,7 @@ SLAB_H, SLAB_SIGMA, SLAB_ALBEDO, SLAB_G, SLAB_E = 0.6, 2.0, 0.9, 0.5, 3.0
 
 @pytest.mark.parametrize("jitter", [
     False,
-    pytest.param(True, marks=pytest.mark.xfail(strict=True, reason=(
-        "renderer bug: with render.jitter (the default) the marched Z-scan shifts ALL steps of a ray "
-        "by one per-pixel offset (renderer._marched_volumes: ts = bnd[:, :-1] + jit[rows, None] * "
-        "step), so the in-scattering quadrature error is first order, ~(jit - 1/2) h dS/ds, not the "
-        "quadratic midpoint error object_step() assumes: per-pixel errors up to 3.4 % (RMS 1.6 %) "
-        "for tolerance 1e-3, against 0.7 % (RMS 0.3 %) with jitter off"))),
+    True,
 ])
 @pytest.mark.parametrize("sun_zenith_deg", [30.0, 55.0])
 def test_sunlit_slab_single_scattering_closed_form(sun_zenith_deg, jitter):
@@ -435,17 +430,9 @@ def ground_points(scene):
     return o, d, o - (o[:, 2] / d[:, 2])[:, None] * d
 
 
-NO_VOLUME_SHADOW = (
-    "renderer bug: opaque surfaces cast sun shadows only inside the volumes' world box -- "
-    "renderer._Renderer.__init__ builds LightRig with density=None and the box of the volumes only "
-    "(cscene.world_box(('volume',))), and LightRig builds no light grids without volumes "
-    "(has_volume False) and clamps lookups outside the box to tau = 0; so a sphere between the sun "
-    "and the ground casts no shadow (shadowed pixels get the full ambient + diffuse radiance)")
-
-
 @pytest.mark.parametrize("volume", [
-    pytest.param("none", marks=pytest.mark.xfail(strict=True, reason=NO_VOLUME_SHADOW)),
-    pytest.param("faint-elsewhere", marks=pytest.mark.xfail(strict=True, reason=NO_VOLUME_SHADOW)),
+    "none",
+    "faint-elsewhere",
     "faint-around-the-sphere",
 ])
 def test_opaque_sphere_shadows_the_ground(volume):

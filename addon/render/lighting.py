@@ -514,9 +514,11 @@ class LightRig:
                 S += (acc * inv)[:, None] * e["I"]
         return S
 
-    def shade_surface(self, points, normals, view_dirs, material, color=None):
+    def shade_surface(self, points, normals, view_dirs, material, color=None, visibility=None):
         """Radiance (n,3) leaving surface points toward the eye.
 
+        visibility: optional list (one entry per light, None or (n,)) multiplying each light's
+        transmittance, e.g. exact shadow rays against opaque surfaces.
         view_dirs: the camera ray directions (travelling from the eye to the surface), like
         ``ray_dirs`` of :meth:`inscatter`.  color: (n,3) resolved colour (ramps), else
         material["color"].  flat: the colour, unlit.  phong (normals are flipped toward the eye):
@@ -544,6 +546,9 @@ class LightRig:
             A += np.exp(-self._ao_grid.optical_depth(points))[:, None] * self.ambient_occluded
         out = ka * color * A
         Ts = self.transmittance_to_lights(points)
+        if visibility is not None:
+            # per light, what the grids leave out (opaque occluders traced exactly by the caller)
+            Ts = [T if v is None else T * v for T, v in zip(Ts, visibility)]
         for e, T in zip(self.entries, Ts):
             if e["kind"] == "sun":
                 ldir = np.broadcast_to(-e["dir"], (n, 3))

@@ -164,13 +164,20 @@ class _Renderer:
                                       for o in self.cscene.objects)
         if need_rig:
             from .lighting import LightRig
-            vbox = self.cscene.world_box(("volume",))
+            # light grids over the volumes: for volume samples they hold opaque surfaces too
+            # (surfaces shadow clouds); surfaces are shaded with a grid of the volumes alone,
+            # their shadows from opaque objects being traced exactly (_surface_visibility)
+            box = self.cscene.world_box(("volume",))
             q = {"tolerance": max(self.st.tol, 1e-3) * 10.0,
                  "multiple_scattering": self.st.multiple_scattering}
-            self.rig = LightRig(scene.get("lights", []), self.cscene.sigma_world if self.volumes else None,
-                                vbox, q,
+            dens = self.cscene.sigma_world if self.volumes else None
+            lights = scene.get("lights", [])
+            self.rig = LightRig(lights, dens, box, q,
                                 opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
                                 cancel=cancel)
+            self.rig_surfaces = self.rig
+            if self.cscene.surfaces and self.volumes:
+                self.rig_surfaces = LightRig(lights, dens, box, q, cancel=cancel)
             self.stats.update(self.rig.stats)
         self.adaptive_steps = True
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
@@ -353,11 +360,59 @@ class _Renderer:
             col = obj.color(tval) if callable(obj.color) else np.broadcast_to(obj.color, (len(hit), 3))
             if obj.shading == "phong" and self.rig is not None:
                 g = obj.gradient(po)
-                nw = g @ obj.Minv[:3, :3]
-                col = self.rig.shade_surface(pw, nw, ctx["dirs"][hit], obj.material, color=col)
+                nw = g @ obj.Minv[:3, :3]          # outward normal in the world (grad F)
+                vis = self._surface_visibility(pw, nw, ctx)
+                col = self.rig_surfaces.shade_surface(pw, nw, ctx["dirs"][hit], obj.material,
+                                                      color=col, visibility=vis)
             best_t[hit] = th[hit]
             best_c[hit] = col
         return best_t, best_c
+
+    def _surface_visibility(self, points, normals, ctx):
+        """Per light, 1 where a surface point sees the light past every opaque object, else 0:
+        shadow rays traced exactly (interval refinement of F along them, as for camera rays)."""
+        n = len(points)
+        un = normals / np.maximum(np.linalg.norm(normals, axis=1, keepdims=True), 1e-300)
+        ext = self.cscene.world_box(("volume", "surface"))
+        scale = float(np.linalg.norm(ext[1] - ext[0])) if ext is not None else 1.0
+        origins = points + (1e-6 * scale) * un          # just outside the surface itself
+        out = []
+        for e in self.rig_surfaces.entries:
+            if e["kind"] == "sun":
+                dirs = np.broadcast_to(-e["dir"], (n, 3)).copy()
+                dist = np.full(n, np.inf)
+            elif e["kind"] == "point":
+                v = e["pos"] - origins
+                dist = np.linalg.norm(v, axis=1)
+                dirs = v / np.maximum(dist, 1e-300)[:, None]
+            else:
+                out.append(None)
+                continue
+            vis = np.ones(n)
+            for obj in self.cscene.surfaces:
+                perts = np.arange(obj.npert)
+                rc = zscan.RayCoefficients(obj, origins, dirs, perts)
+                # the shadow ray's stretch inside the object's box
+                o = rc.o
+                d = rc.d
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ta = (obj.box[0] - o) / d
+                    tb = (obj.box[1] - o) / d
+                lo = np.nanmax(np.where(d == 0, np.where((o >= obj.box[0]) & (o <= obj.box[1]),
+                                                         -np.inf, np.inf), np.minimum(ta, tb)), 1)
+                hi = np.nanmin(np.where(d == 0, np.where((o >= obj.box[0]) & (o <= obj.box[1]),
+                                                         np.inf, -np.inf), np.maximum(ta, tb)), 1)
+                lo = np.maximum(lo, np.maximum(rc.clip0, 0.0))
+                hi = np.minimum(np.minimum(hi, rc.clip1), dist)
+                r = np.nonzero((hi > lo) & (vis > 0))[0]
+                if len(r) == 0:
+                    continue
+                parts = zscan.refine(rc, obj, r, lo[r] - rc.tm[r], hi[r] - rc.tm[r], np.ones(n),
+                                     self.st.steps[obj.index], False, ctx["jit"], self.stats)
+                for (pr, _u0, _u1, _s, _us) in parts:
+                    vis[pr] = 0.0
+            out.append(vis)
+        return out
 
     # exact Z-scan --------------------------------------------------------------------------------
     def _exact_volumes(self, ctx, bleaves, vpairs):
@@ -465,8 +520,14 @@ class _Renderer:
             # x clip(T^-1/2, 1, 4)
             grow = np.clip(film.T[rows] ** -0.5, 1.0, 4.0) if self.adaptive_steps else 1.0
             h_t = e_h[e] * grow / dlen[rows]
-            bnd = np.minimum(a[:, None] + steps_c[None, :] * h_t[:, None], b[:, None])
-            ts = bnd[:, :-1] + jit[rows, None] * (bnd[:, 1:] - bnd[:, :-1])
+            # jitter against banding shifts the phase of each ray's step grid (its first step in
+            # a cell is a fraction of a step); samples stay at step midpoints, so the
+            # quadrature keeps its second order
+            first = np.where(a <= e_t0[e], np.maximum(jit[rows], 0.02), 1.0) * h_t
+            edges = a[:, None] + first[:, None] + (steps_c[None, :] - 1.0) * h_t[:, None]
+            edges[:, 0] = a
+            bnd = np.minimum(edges, b[:, None])
+            ts = 0.5 * (bnd[:, :-1] + bnd[:, 1:])
             sigma = np.zeros((len(rows), C), dtype=np.float32)
             j = np.zeros((len(rows), C, 3), dtype=np.float32)
             for k, oi in enumerate(vids):
