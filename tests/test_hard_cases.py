@@ -159,7 +159,7 @@ def test_grazing_limb_perspective_narrow_fov():
     assert np.abs(alpha_of(res) - (-np.expm1(-sigma * chord))).max() <= 1e-3
 
 
-@pytest.mark.parametrize("tol", tol_params({1e-2: B1_MARCHED_THIN}))
+@pytest.mark.parametrize("tol", tol_params())
 def test_grazing_limb_marched(gdir, tol):
     """Truth: analytic chords of the dense (sigma 1e3) unit sphere at the limb, as in the exact
     case, but the material has an all-ones grid texture (same density) so the marched Z-scan with
@@ -224,7 +224,7 @@ def test_thin_shell_exact(tol):
     check_level(scene, truth, tol, mode="exact")
 
 
-@pytest.mark.parametrize("tol", tol_params({t: B1_MARCHED_THIN for t in TOLS}))
+@pytest.mark.parametrize("tol", tol_params())
 def test_thin_shell_marched(gdir, tol):
     """The thin shell of test_thin_shell_exact with an all-ones grid texture (same density; marched
     Z-scan).  Truth: the same analytic shell chords.  Bound (check_level) as there.  Known miss:
@@ -255,7 +255,7 @@ def needle_chord():
     return chord_by_roots(obj, o, d, 4.5, 5.5, n=20000)
 
 
-@pytest.mark.parametrize("tol", tol_params({t: B2_ROOTS for t in TOLS}))
+@pytest.mark.parametrize("tol", tol_params())
 def test_needle_bulge_exact(tol):
     """A needle bulge (amplitude -1e4, radii 0.004 x 0.004 x 0.5) sticking out of a unit sphere,
     about 5e-3 wide, seen in an orthographic view with 8e-3 pixels.  Truth: chord of F <= 0 along
@@ -272,7 +272,7 @@ def test_needle_bulge_exact(tol):
     check_level(scene, truth, tol, mode="exact")
 
 
-@pytest.mark.parametrize("tol", tol_params({t: B1_MARCHED_THIN for t in TOLS}))
+@pytest.mark.parametrize("tol", tol_params())
 def test_needle_bulge_marched(gdir, tol):
     """The needle of test_needle_bulge_exact with an all-ones grid texture (marched Z-scan).  Same
     truth and bound.  Known miss: the needle is mostly missed (relative RMSE 4.0 / 1.08 / 4.0 --
@@ -320,7 +320,7 @@ def test_object_behind_the_camera_is_invisible(kind):
 
 
 @pytest.mark.parametrize("kind", ["perspective", "orthographic"])
-@pytest.mark.parametrize("mode", ["exact", "soft-nojitter", pytest.param("soft", marks=xf(B3_JITTER))])
+@pytest.mark.parametrize("mode", ["exact", "soft-nojitter", "soft"])
 def test_camera_inside_the_object(kind, mode):
     """The eye (or the whole orthographic image plane) is inside a rotated ellipsoid (near 1e-3,
     0 for orthographic).  Truth: analytic chord from the near distance to the exit (exact); for
@@ -515,7 +515,7 @@ def test_perturbation_amplitude_1e6_exact(sign, tol):
     check_level(scene, -np.expm1(-2.0 * amp_chord(sign)), tol, mode="exact")
 
 
-@pytest.mark.parametrize("tol", tol_params({t: B1_MARCHED_THIN for t in TOLS}))
+@pytest.mark.parametrize("tol", tol_params())
 @pytest.mark.parametrize("sign", ["carve", "bulge"])
 def test_perturbation_amplitude_1e6_marched(gdir, sign, tol):
     """test_perturbation_amplitude_1e6_exact with an all-ones grid texture (marched Z-scan); same
@@ -529,7 +529,7 @@ def test_perturbation_amplitude_1e6_marched(gdir, sign, tol):
 # =============================================================================================
 # overlapping objects, extreme densities
 # =============================================================================================
-@pytest.mark.parametrize("mode", ["exact", "soft-nojitter", pytest.param("soft", marks=xf(B3_JITTER))])
+@pytest.mark.parametrize("mode", ["exact", "soft-nojitter", "soft"])
 def test_coincident_boundaries_equal_summed_density(mode):
     """Two identical rotated ellipsoids (sigma 0.7, albedo (1, .3, .1) and sigma 1.9, albedo
     (.2, .5, 1)) whose boundaries coincide everywhere.  Truth: one object with sigma 2.6 and the
@@ -667,7 +667,7 @@ def test_grid_texture_all_zero_is_empty(gdir):
     assert np.all(res.depth == np.float32(1e10))
 
 
-@pytest.mark.parametrize("tol", tol_params({1e-2: B1_MARCHED_THIN}))
+@pytest.mark.parametrize("tol", tol_params())
 @pytest.mark.parametrize("pattern,mode_", [("ones", "proportional"), ("zeros", "inverse")])
 def test_grid_texture_constant_one(gdir, pattern, mode_, tol):
     """Grid texture of all 1 (proportional) or all 0 (inverse): tau = 1 everywhere.  Truth:
@@ -760,7 +760,7 @@ SOFT_CAM = persp((0.5, -8, 1.5), (0, 0, 0), fov=40, w=32, h=24)
 
 
 @pytest.mark.parametrize("tol", tol_params())
-@pytest.mark.parametrize("jitter", [False, pytest.param(True, marks=xf(B3_JITTER))],
+@pytest.mark.parametrize("jitter", [False, True],
                          ids=["nojitter", "jitter"])
 @pytest.mark.parametrize("noise", [False, True], ids=["soft-edge", "noise"])
 def test_soft_and_noise_clouds_converge_to_brute_force(noise, jitter, tol):

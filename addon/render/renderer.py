@@ -87,7 +87,7 @@ class _Settings:
         """World step along rays for one object, from the tolerance.
 
         The step resolves the finest feature the object's density has: its texture grid cells
-        (half a cell at tolerance 1e-3), its soft edge band, and the light's variation (a 64th
+        (a quarter of a cell at tolerance 1e-3), its soft edge band, and the light's variation (a 64th
         of the object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's error being
         quadratic in the step."""
         scale = np.linalg.svd(obj.M[:3, :3], compute_uv=False)
@@ -96,7 +96,7 @@ class _Settings:
         extent = extent if np.isfinite(extent) and extent > 0 else 1.0
         feat = extent / 32.0
         if obj.texture is not None:
-            feat = min(feat, 0.5 * obj.texture.cell_size * float(scale.min()))
+            feat = min(feat, 0.25 * obj.texture.cell_size * float(scale.min()))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
         h = feat * math.sqrt(self.tol / 1e-3)
@@ -555,22 +555,24 @@ class _Renderer:
                 s[part] = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0)
                 self.stats["samples"] += Fv.size
             else:
-                # hard edge: F at the step ends, the inside fraction of each step from the
-                # crossing, found by a bracketed root search on F itself
-                Fb = rc.value(pr, bnd[part] - tm)
-                self.stats["samples"] += Fb.size
-                f0, f1 = Fb[:, :-1], Fb[:, 1:]
-                in0, in1 = f0 <= 0, f1 <= 0
-                frac = np.where(in0 & in1, 1.0, 0.0)
-                ci, cc = np.nonzero(in0 != in1)
-                if len(ci):
-                    u0 = bnd[part][ci, cc] - tm[ci, 0]
-                    u1 = bnd[part][ci, cc + 1] - tm[ci, 0]
-                    root = zscan._roots(rc, pr[ci], u0, u1, f0[ci, cc], f1[ci, cc], iters=12)
-                    self.stats["samples"] += 12 * len(ci)
-                    w = np.where(u1 > u0, (root - u0) / np.where(u1 > u0, u1 - u0, 1.0), 0.0)
-                    frac[ci, cc] = np.where(in0[ci, cc], w, 1.0 - w)
-                s[part] = np.clip(frac, 0.0, 1.0)
+                # hard edge: the inside part of every step, found as in the exact Z-scan (interval
+                # refinement along the ray, bracketed roots), so that inside stretches shorter
+                # than a step (thin shells, needles, grazing chords) are not missed
+                rr = np.repeat(pr, C)
+                bp = bnd[part]
+                u0 = (bp[:, :-1] - tm).ravel()
+                u1 = (bp[:, 1:] - tm).ravel()
+                item = np.nonzero(u1 > u0)[0]
+                sub = rc.subset(rr)
+                dl = np.take(ctx["dlen"], rr)
+                frac = np.zeros(len(rr))
+                for (ip, a0, a1, _sh, _us) in zscan.refine(
+                        sub, obj, item, u0[item], u1[item], dl, float(np.max((u1 - u0) * dl)),
+                        False, np.take(ctx["jit"], rr), self.stats):
+                    frac += np.bincount(ip, weights=a1 - a0, minlength=len(rr))
+                span = u1 - u0
+                frac = np.where(span > 0, frac / np.where(span > 0, span, 1.0), 0.0)
+                s[part] = np.clip(frac.reshape(len(part), C), 0.0, 1.0)
         if obj.bounds is not None:
             s *= (ts >= rc.clip0[rows, None]) & (ts <= rc.clip1[rows, None])
         tex = None

@@ -129,6 +129,16 @@ class RayCoefficients:
             self.clip0 = np.full(n, -np.inf)
             self.clip1 = np.full(n, np.inf)
 
+    def subset(self, idx):
+        """The coefficients of rays idx, as a RayCoefficients of their own (row k = ray idx[k])."""
+        out = RayCoefficients.__new__(RayCoefficients)
+        for name in ("o", "d", "tm", "base", "A", "B", "C", "amp", "clip0", "clip1"):
+            v = getattr(self, name)
+            setattr(out, name, None if v is None else np.take(v, idx, axis=0))
+        out.K = self.K
+        out.pert_evals_saved = self.pert_evals_saved
+        return out
+
     def chunks(self, n):
         step = max(1, MAX_ELEMS // max(1, self.K))
         for s in range(0, n, step):
@@ -199,6 +209,36 @@ class RayCoefficients:
         return lo, hi
 
 
+    def slope_bounds(self, r, u0, u1):
+        """Conservative range of dF/du over [u0, u1] on rays r: F' = 2 a u + b +
+        sum_k 3 f_k max(q_k, 0)^2 q_k'(u), each factor bounded exactly (q_k' is linear)."""
+        lo = np.empty(len(r))
+        hi = np.empty(len(r))
+        for sl in self.chunks(len(r)):
+            rr, a0, a1 = r[sl], u0[sl], u1[sl]
+            bc = np.take(self.base, rr, axis=0)
+            d0 = 2 * bc[:, 0] * a0 + bc[:, 1]
+            d1 = 2 * bc[:, 0] * a1 + bc[:, 1]
+            l, h = np.minimum(d0, d1), np.maximum(d0, d1)
+            if self.K:
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in (self.A, self.B, self.C, self.amp))
+                ql, qh = qd.quadratic_range(A, B, C, a0[:, None], a1[:, None])
+                m2l = np.maximum(ql, 0.0) ** 2
+                m2h = np.maximum(qh, 0.0) ** 2
+                p0 = 2 * A * a0[:, None] + B
+                p1 = 2 * A * a1[:, None] + B
+                pl, ph = np.minimum(p0, p1), np.maximum(p0, p1)
+                # product of [m2l, m2h] (>= 0) and [pl, ph]
+                cands = (m2l * pl, m2l * ph, m2h * pl, m2h * ph)
+                tl = np.minimum(np.minimum(cands[0], cands[1]), np.minimum(cands[2], cands[3]))
+                th = np.maximum(np.maximum(cands[0], cands[1]), np.maximum(cands[2], cands[3]))
+                f3 = 3.0 * amp
+                l = l + np.einsum("pk,pk->p", np.where(f3 >= 0, tl, th), f3)
+                h = h + np.einsum("pk,pk->p", np.where(f3 >= 0, th, tl), f3)
+            lo[sl], hi[sl] = l, h
+        return lo, hi
+
+
 def _split(r, u0, u1, m):
     """Split pieces into m[i] equal parts."""
     idx = np.repeat(np.arange(len(r)), m)
@@ -208,22 +248,40 @@ def _split(r, u0, u1, m):
     return r[idx], a, a + w
 
 
-def _roots(rc, r, a, b, fa, fb, iters=30):
-    """Bracketed root of F on [a, b] (fa, fb of opposite signs): Illinois, then a final secant."""
-    a, b, fa, fb = a.copy(), b.copy(), fa.copy(), fb.copy()
-    for _ in range(iters):
-        denom = fb - fa
-        x = np.where(denom != 0, b - fb * (b - a) / np.where(denom != 0, denom, 1.0), 0.5 * (a + b))
-        x = np.clip(x, np.minimum(a, b), np.maximum(a, b))
-        fx = rc.value(r, x)
-        same = (fx > 0) == (fb > 0)
-        # Illinois: when the new point falls on the same side as b, keep a and halve its value
-        a = np.where(same, a, b)
-        fa = np.where(same, fa * 0.5, fb)
-        b, fb = x, fx
-        if np.all(np.abs(b - a) <= 1e-13 * (1 + np.abs(b))):
+def _roots(rc, r, a, b, fa, fb, iters=60):
+    """Bracketed root of F on [a, b] (fa, fb of opposite signs).
+
+    Illinois steps (superlinear on smooth F), with a bisection whenever a step fails to halve
+    the bracket, so the bracket always shrinks geometrically; converged roots drop out."""
+    lo, hi = np.minimum(a, b).astype(np.float64), np.maximum(a, b).astype(np.float64)
+    flo = np.where(a <= b, fa, fb).astype(np.float64)
+    fhi = np.where(a <= b, fb, fa).astype(np.float64)
+    x = 0.5 * (lo + hi)
+    act = np.arange(len(r))
+    wlo, whi = flo.copy(), fhi.copy()           # Illinois weights (halved when a side sticks)
+    width0 = hi - lo
+    for it in range(iters):
+        if len(act) == 0:
             break
-    return b
+        l, h, fl, fh = lo[act], hi[act], wlo[act], whi[act]
+        den = fh - fl
+        xs = np.where(den != 0, l - fl * (h - l) / np.where(den != 0, den, 1.0), 0.5 * (l + h))
+        # every third step, or when the secant leaves the bracket, bisect
+        bad = ~((xs > l) & (xs < h)) | (it % 3 == 2)
+        xs = np.where(bad, 0.5 * (l + h), xs)
+        fx = rc.value(r[act], xs)
+        left = (fx > 0) == (flo[act] > 0)       # the root lies right of xs
+        nl = np.where(left, xs, l)
+        nh = np.where(left, h, xs)
+        lo[act], hi[act] = nl, nh
+        flo[act] = np.where(left, fx, flo[act])
+        fhi[act] = np.where(left, fhi[act], fx)
+        wlo[act] = np.where(left, fx, wlo[act] * 0.5)
+        whi[act] = np.where(left, whi[act] * 0.5, fx)
+        x[act] = xs
+        done = (nh - nl) <= 1e-13 * (np.abs(nl) + np.abs(nh) + width0[act])
+        act = act[~done]
+    return 0.5 * (lo + hi)
 
 
 class Refined:
@@ -297,9 +355,17 @@ def refine(rc, obj, r, u0, u1, dlen, h, sampled, jit, stats, dip_tol=1e-5, max_l
                 fb = rc.value(sr, s1)
                 stats["samples"] += 2 * len(sr)
                 ina, inb = fa <= 0, fb <= 0
-                both_in = ina & inb
-                cross = ina != inb
-                both_out = ~ina & ~inb
+                # the ends' signs tell the whole story only where F is monotone over the piece
+                # (at most one crossing); elsewhere a shell or a needle thinner than the piece
+                # may hide between them: bisect further while what it could hold matters
+                dl, dh = rc.slope_bounds(sr, s0, s1)
+                mono = (dl > 0) | (dh < 0)
+                small = (sl <= dip_tol * h) if surface else (sig * sl <= dip_tol)
+                resolved = mono | small
+                if surface:
+                    resolved |= ina           # a surface is hit where the piece starts inside
+                both_in = ina & inb & resolved
+                cross = (ina != inb) & resolved
                 if np.any(both_in):
                     br, b0, b1 = sr[both_in], s0[both_in], s1[both_in]
                     us = b0 + jit[br] * (b1 - b0) if (sampled and not surface) else None
@@ -313,18 +379,11 @@ def refine(rc, obj, r, u0, u1, dlen, h, sampled, jit, stats, dip_tol=1e-5, max_l
                     p1 = np.where(starts_in, root, c1)
                     us = p0 + jit[cr] * (p1 - p0) if (sampled and not surface) else None
                     out.add(cr, p0, p1, None, us)
-                if np.any(both_out):
-                    # a feature thinner than the piece may hide between its ends: keep bisecting
-                    # while the optical depth it could hold matters
-                    orr, o0, o1, ol = sr[both_out], s0[both_out], s1[both_out], sl[both_out]
-                    if surface:
-                        more = ol > dip_tol * h
-                    else:
-                        more = sig * ol > dip_tol
-                    if np.any(more):
-                        a, b, c = _split(orr[more], o0[more], o1[more],
-                                         np.full(int(more.sum()), 2, dtype=np.int64))
-                        nxt_r.append(a), nxt_0.append(b), nxt_1.append(c)
+                more = ~resolved
+                if np.any(more):
+                    a, b, c = _split(sr[more], s0[more], s1[more],
+                                     np.full(int(more.sum()), 2, dtype=np.int64))
+                    nxt_r.append(a), nxt_0.append(b), nxt_1.append(c)
         if nxt_r:
             r, u0, u1 = np.concatenate(nxt_r), np.concatenate(nxt_0), np.concatenate(nxt_1)
         else:
