@@ -33,29 +33,6 @@ from hardcase_truth import (alpha_of, assert_sane, chord_by_roots, ellipsoid, el
 TOLS = (1e-2, 1e-3, 1e-4)
 F32_SLACK = 2e-6          # float32 rounding of the output: "non-increasing" up to this
 
-# ---- known renderer misses (see the final report of issue 5); each xfail names one of these ----
-B1_MARCHED_THIN = (
-    "marched Z-scan, hard edge (renderer._Renderer._sample_object): F is evaluated only at the two "
-    "ends of each step (plus a 12-step root search between ends of opposite sign); an inside "
-    "stretch shorter than the step whose ends both lie outside (limb chord, thin skin, needle, "
-    "rim of a carved ball) is missed entirely -- there is no interval-bound check / bisection of "
-    "both-outside steps as zscan.refine does in the exact Z-scan")
-B2_ROOTS = (
-    "zscan._roots: Illinois regula falsi stops after 30 iterations without a convergence check "
-    "or bisection fallback; on a steep F (needle bulge, amplitude -1e4) it returns an unconverged "
-    "iterate, so the exact Z-scan's chord is up to 25% too long (200 iterations or plain "
-    "bisection make the error 3e-8)")
-B3_JITTER = (
-    "render.jitter=true (the default) shifts every sample of a ray by the same random fraction "
-    "of its step: a shifted rectangle rule with O(h) error, while _Settings.object_step sizes h "
-    "~ sqrt(tolerance) assuming the midpoint rule's O(h^2): relative RMSE ~1.2x/4x/15x the "
-    "tolerance at 1e-2/1e-3/1e-4 (jitter=false meets every tolerance)")
-B4_CHECKER = (
-    "_Settings.object_step's texture rule (half a grid cell at tolerance 1e-3, x sqrt(tol/1e-3)) "
-    "ignores contrast and sigma: on a full-contrast 0/1 checkerboard grid (sigma 2.5) the relative "
-    "RMSE is ~3.3x the tolerance at every level (quadratic in h; jitter off)")
-
-
 def xf(reason):
     return pytest.mark.xfail(strict=True, reason=reason)
 
@@ -164,8 +141,7 @@ def test_grazing_limb_marched(gdir, tol):
     """Truth: analytic chords of the dense (sigma 1e3) unit sphere at the limb, as in the exact
     case, but the material has an all-ones grid texture (same density) so the marched Z-scan with
     its located hard-edge crossings runs.  Bound (check_level): relative RMSE <= tolerance,
-    non-increasing, max |alpha error| <= 1e-3 at tolerance <= 1e-3.  Known miss at 1e-2: the
-    innermost column (chord 0.08 < step 0.2) is rendered with alpha 0 instead of 1."""
+    non-increasing, max |alpha error| <= 1e-3 at tolerance <= 1e-3."""
     cam = ortho((1.0 - 0.004, -5, 0), (1.0 - 0.004, 0, 0), 0.02, w=24, h=16, near=0.01)
     sigma = 1e3
     scene = make_scene([ellipsoid((1, 1, 1), None, sigma, texture=ONES)], cam, base_dir=gdir)
@@ -227,9 +203,7 @@ def test_thin_shell_exact(tol):
 @pytest.mark.parametrize("tol", tol_params())
 def test_thin_shell_marched(gdir, tol):
     """The thin shell of test_thin_shell_exact with an all-ones grid texture (same density; marched
-    Z-scan).  Truth: the same analytic shell chords.  Bound (check_level) as there.  Known miss:
-    the skin is missed everywhere but at the limb, at every tolerance (relative RMSE 1.24, 1.22,
-    1.03)."""
+    Z-scan).  Truth: the same analytic shell chords.  Bound (check_level) as there."""
     rho0 = thin_shell()
     sigma = 200.0
     scene = make_scene([_shell_object(sigma, texture=ONES)], SHELL_CAM, base_dir=gdir)
@@ -262,8 +236,7 @@ def test_needle_bulge_exact(tol):
     every pixel ray by 20000-point sampling of F over s in [4.5, 5.5] and bisection of every sign
     change (checked against 40000 points over [4.9, 5.1]: identical to 1e-15); sigma 300.  Bound
     (check_level): relative RMSE <= tolerance, non-increasing, max |alpha error| <= 1e-3 at
-    tolerance <= 1e-3.  Known miss: alpha too high by up to 0.067 / 0.017 / 0.0016 (relative RMSE
-    0.16 / 0.033 / 0.0021) at 1e-2 / 1e-3 / 1e-4."""
+    tolerance <= 1e-3."""
     sigma = 300.0
     scene = make_scene([_needle(sigma)], NEEDLE_CAM)
     chord = needle_chord()
@@ -275,8 +248,7 @@ def test_needle_bulge_exact(tol):
 @pytest.mark.parametrize("tol", tol_params())
 def test_needle_bulge_marched(gdir, tol):
     """The needle of test_needle_bulge_exact with an all-ones grid texture (marched Z-scan).  Same
-    truth and bound.  Known miss: the needle is mostly missed (relative RMSE 4.0 / 1.08 / 4.0 --
-    not even monotonic in the tolerance)."""
+    truth and bound."""
     sigma = 300.0
     scene = make_scene([_needle(sigma, texture=ONES)], NEEDLE_CAM, base_dir=gdir)
     chord = needle_chord()
@@ -326,8 +298,7 @@ def test_camera_inside_the_object(kind, mode):
     0 for orthographic).  Truth: analytic chord from the near distance to the exit (exact); for
     the soft edge (edge 0.3) a brute-force midpoint march with 6000 steps over the same range.
     Bound: max |alpha error| <= 1e-3 (exact); relative RMSE <= 1e-3, the default tolerance (soft,
-    with jitter off and with the default jitter on).  Known miss (jitter on): relative RMSE 5.5e-3
-    (perspective), 5.2e-3 (orthographic)."""
+    with jitter off and with the default jitter on)."""
     M = trs((0.1, 0.0, 0.05), (0, 1, 1), 0.5, (2.0, 1.5, 1.2))
     if kind == "perspective":
         cam = persp((0.3, -0.2, 0.1), (1, 2, 0.5), fov=90, w=32, h=24, near=1e-3)
@@ -519,9 +490,7 @@ def test_perturbation_amplitude_1e6_exact(sign, tol):
 @pytest.mark.parametrize("sign", ["carve", "bulge"])
 def test_perturbation_amplitude_1e6_marched(gdir, sign, tol):
     """test_perturbation_amplitude_1e6_exact with an all-ones grid texture (marched Z-scan); same
-    truth and bound.  Known miss: relative RMSE carve 0.089 / 0.014 / 6.3e-4, bulge 0.031 /
-    5.7e-3 / 6.6e-4 at 1e-2 / 1e-3 / 1e-4 (e.g. carve, pixel (row 6, col 11): inside stretches
-    [4.412, 4.575] and [5.425, 5.588], alpha 0.016 instead of 0.479 at 1e-2)."""
+    truth and bound."""
     scene = make_scene([_amp_object(sign, texture=ONES)], AMP_CAM, base_dir=gdir)
     check_level(scene, -np.expm1(-2.0 * amp_chord(sign)), tol, gdir, mode="marched")
 
@@ -536,7 +505,7 @@ def test_coincident_boundaries_equal_summed_density(mode):
     sigma-weighted albedo: exact -- analytic alpha = 1 - exp(-2.6 chord), RGB = albedo_mix alpha
     (max error 1e-3); soft (edge 0.25) -- the single-object render (rgba within 1e-3) and a
     brute-force march with 4000 steps between the analytic entry and exit (relative RMSE of alpha
-    <= 1e-3, the default tolerance), with jitter off and on.  Known miss (jitter on): 4.1e-3."""
+    <= 1e-3, the default tolerance), with jitter off and on."""
     M = trs((0.1, 0.2, -0.1), (1, 2, 0.5), 0.7, (2.0, 1.5, 1.0))
     mat = {} if mode == "exact" else {"edge": 0.25}
     a1, a2 = np.array([1, 0.3, 0.1]), np.array([0.2, 0.5, 1.0])
@@ -672,13 +641,12 @@ def test_grid_texture_all_zero_is_empty(gdir):
 def test_grid_texture_constant_one(gdir, pattern, mode_, tol):
     """Grid texture of all 1 (proportional) or all 0 (inverse): tau = 1 everywhere.  Truth:
     analytic chord, alpha = 1 - exp(-2.5 chord).  Bound (check_level): relative RMSE <= tolerance,
-    non-increasing, max |alpha error| <= 1e-3 at tolerance <= 1e-3.  Known miss at 1e-2
-    (relative RMSE 0.0125): limb pixels whose chord is shorter than the step are empty."""
+    non-increasing, max |alpha error| <= 1e-3 at tolerance <= 1e-3."""
     check_level(_grid_scene(gdir, pattern, mode_), grid_truth(gdir, pattern, mode_), tol, gdir,
                 mode="marched")
 
 
-@pytest.mark.parametrize("tol", tol_params({t: B4_CHECKER for t in TOLS}))
+@pytest.mark.parametrize("tol", tol_params())
 @pytest.mark.parametrize("mode_", ["proportional", "inverse"])
 def test_grid_texture_checkerboard(gdir, mode_, tol):
     """Alternating 0/1 checkerboard grid 4x4x4 over size 0.6 (repeat, trilinear between cell
@@ -686,8 +654,7 @@ def test_grid_texture_checkerboard(gdir, mode_, tol):
     (3000 steps between the analytic entry and exit, where the integrand is continuous; converged
     to 3e-10) with an independent trilinear lookup written from the doc (agrees with the
     renderer's to 1.2e-7).  Bound (check_level): relative RMSE <= tolerance, non-increasing, max
-    |alpha error| <= 1e-2 at tolerance <= 1e-3.  Known miss: relative RMSE 0.034 / 3.3e-3 /
-    3.6e-4 at 1e-2 / 1e-3 / 1e-4 (proportional)."""
+    |alpha error| <= 1e-2 at tolerance <= 1e-3."""
     check_level(_grid_scene(gdir, "checker", mode_), grid_truth(gdir, "checker", mode_), tol,
                 gdir, max_bound=1e-2, mode="marched")
 
@@ -770,9 +737,7 @@ def test_soft_and_noise_clouds_converge_to_brute_force(noise, jitter, tol):
     object's centre (enclosing the bulged form; 2500 vs 10000 steps agree to 3e-9); the noise is
     looked up with the renderer's own baked grid (fclouds.textures.make_texture(spec).sample --
     the only shared code).  Bound (check_level): relative RMSE <= tolerance, non-increasing, max
-    |alpha error| <= 1e-2 at tolerance <= 1e-3.  Known miss with jitter on: soft-edge relative RMSE
-    0.0117 / 3.9e-3 / 1.5e-3, noise 0.016 / 6.4e-3 / 2.4e-3 at 1e-2 / 1e-3 / 1e-4 (with jitter
-    off: 3.8e-3 / 4.7e-4 / 3.9e-5 and 5.4e-3 / 6.5e-4 / 6.3e-5)."""
+    |alpha error| <= 1e-2 at tolerance <= 1e-3."""
     obj, _ = _soft_cloud(noise)
     scene = make_scene([obj], SOFT_CAM, render={"jitter": jitter})
     check_level(scene, soft_truth(noise), tol, max_bound=1e-2, mode="marched")

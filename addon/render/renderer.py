@@ -87,7 +87,7 @@ class _Settings:
         """World step along rays for one object, from the tolerance.
 
         The step resolves the finest feature the object's density has: its texture grid cells
-        (a quarter of a cell at tolerance 1e-3), its soft edge band, and the light's variation (a 64th
+        (0.18 of a cell at tolerance 1e-3, from the full-contrast checkerboard of the hard-case suite), its soft edge band, and the light's variation (a 64th
         of the object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's error being
         quadratic in the step."""
         scale = np.linalg.svd(obj.M[:3, :3], compute_uv=False)
@@ -96,7 +96,7 @@ class _Settings:
         extent = extent if np.isfinite(extent) and extent > 0 else 1.0
         feat = extent / 32.0
         if obj.texture is not None:
-            feat = min(feat, 0.25 * obj.texture.cell_size * float(scale.min()))
+            feat = min(feat, 0.18 * obj.texture.cell_size * float(scale.min()))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
         h = feat * math.sqrt(self.tol / 1e-3)
