@@ -14,7 +14,10 @@
 """
 
 import math
+import os
+import threading
 import time
+from concurrent.futures import ThreadPoolExecutor, wait, FIRST_COMPLETED
 
 import numpy as np
 
@@ -26,6 +29,7 @@ from .subdivision import subdivide
 from . import zscan
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
+BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays")
 RAYS_PER_BATCH = 16384
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
@@ -148,8 +152,14 @@ class _Renderer:
         self.st = _Settings(scene, self.cscene, self.camera)
         self.progress = progress
         self.cancel = cancel
-        self.stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
-                          perturbations_pruned=0, leaves=0, terminated_rays=0, mode="")
+        self._stop = threading.Event()
+        self._owner = threading.get_ident()       # the thread that polls cancel()
+        self._local = threading.local()
+        self._lock = threading.Lock()
+        self._stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
+                           perturbations_pruned=0, leaves=0, terminated_rays=0, mode="")
+        r = scene.get("render", {}) or {}
+        self.threads = int(r.get("threads", 0) or 0) or min(4, os.cpu_count() or 1)
         self.atm = Atmosphere(scene.get("atmosphere"))
         self.occluder = None
         if occluder_depth is not None:
@@ -183,8 +193,18 @@ class _Renderer:
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
         self.stats["mode"] = "exact" if self.exact else "marched"
 
+    @property
+    def stats(self):
+        """The current batch's counters in a worker thread, the render's otherwise."""
+        return getattr(self._local, "stats", None) or self._stats
+
     def check_cancel(self):
-        if self.cancel is not None and self.cancel():
+        """Raise RenderCancelled once cancel() said so (polled by the calling thread; the worker
+        threads see the flag it sets)."""
+        if self._stop.is_set():
+            raise RenderCancelled("render cancelled")
+        if threading.get_ident() == self._owner and self.cancel is not None and self.cancel():
+            self._stop.set()
             raise RenderCancelled("render cancelled")
 
     # ------------------------------------------------------------------------------------------
@@ -231,63 +251,111 @@ class _Renderer:
                                       np.arange(len(leaves.pair_cell) + 1))
         processed = np.zeros(npx, dtype=bool)
         tile_empty = (not self.st.film_transparent or self.atm.active)
-        for bi in range(nb):
-            self.check_cancel()
-            b_tiles = tiles[bi * tiles_per_batch:(bi + 1) * tiles_per_batch]
-            bleaves = np.sort(order[bstart[bi]:bend[bi]])
-            if len(bleaves) == 0 and not tile_empty:
-                continue
-            tx0 = (b_tiles % ntx) * leaf
-            ty0 = (b_tiles // ntx) * leaf
-            pix, sidx, x, y, rstart, rcount = _tile_rays(cam, tx0, ty0, leaf, st.spp, offsets)
-            origins, dirs = cam.rays(x, y)
-            n = len(pix)
-            self.stats["rays"] += n
-            jit = _hash_uniform(pix * st.spp + sidx, st.seed) if st.jitter else np.full(n, 0.5)
-            film = zscan.Film(origins, dirs, self.atm)
-            t_stop = np.full(n, cam.far)
-            if self.occluder is not None:
-                t_stop = np.minimum(t_stop, self.occluder[pix])
-            bpairs = pair_order[_ranges(pstart[bleaves], pstart[bleaves + 1])]
-            ctx = dict(origins=origins, dirs=dirs, dlen=film.dlen, jit=jit, rstart=rstart,
-                       rcount=rcount, tile0=bi * tiles_per_batch, film=film)
-            hits = self._surface_hits(ctx, bpairs, t_stop)
-            if hits is not None:
-                t_stop = np.minimum(t_stop, hits[0])
-            ctx["t_stop"] = t_stop
-            vpairs = bpairs[np.isin(leaves.pair_obj[bpairs], [o.index for o in self.volumes])] \
-                if self.volumes else bpairs[:0]
-            if len(vpairs):
-                if self.exact:
-                    self._exact_volumes(ctx, bleaves, vpairs)
-                else:
-                    self._marched_volumes(ctx, bleaves, vpairs)
-            if hits is not None:
-                hr = np.nonzero(np.isfinite(hits[0]) & (hits[0] <= t_stop))[0]
-                film.composite(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0),
-                               np.zeros((0, 3)), hr, hits[0][hr], hits[1][hr])
-            if self.occluder is not None:
-                occ = np.nonzero(np.isfinite(t_stop) & (t_stop < cam.far) & ~film.done)[0]
-                film.gap_to(occ, t_stop[occ])
-                film.done[occ] = True          # what lies behind is the host renderer's
-            self.stats["terminated_rays"] += int(np.sum((film.T <= st.eps) & ~film.done))
-            film.finish(cam.far, st.background, st.film_transparent)
+
+        def batch(bi):
+            """Render batch bi; returns (pix, rgb, T, depth, stats) or None."""
+            self._local.stats = {k: 0 for k in BATCH_COUNTERS}
+            try:
+                self.check_cancel()
+                b_tiles = tiles[bi * tiles_per_batch:(bi + 1) * tiles_per_batch]
+                bleaves = np.sort(order[bstart[bi]:bend[bi]])
+                if len(bleaves) == 0 and not tile_empty:
+                    return None
+                film, pix = self._render_batch(bi, b_tiles, bleaves, tiles_per_batch, ntx,
+                                               offsets, pair_order, pstart)
+                return pix, film.rgb, film.T, film.depth, self._local.stats
+            finally:
+                self._local.stats = None
+
+        def gather(res):
+            if res is None:
+                return
+            pix, rgb_b, T_b, d_b, bstats = res
             processed[pix] = True
-            np.add.at(rgb_acc, pix, film.rgb)
-            np.add.at(T_acc, pix, film.T)
-            np.minimum.at(depth_acc, pix, film.depth)
-            if self.progress is not None:
-                self.progress((bi + 1) / nb)
+            np.add.at(rgb_acc, pix, rgb_b)
+            np.add.at(T_acc, pix, T_b)
+            np.minimum.at(depth_acc, pix, d_b)
+            for k, v in bstats.items():
+                self._stats[k] += v
+
+        done = 0
+        if self.threads <= 1 or nb == 1:
+            for bi in range(nb):
+                gather(batch(bi))
+                done += 1
+                if self.progress is not None:
+                    self.progress(done / nb)
+        else:
+            # numpy releases the GIL in its loops: batches run side by side in threads; the
+            # calling thread polls cancel() and reports progress
+            with ThreadPoolExecutor(self.threads) as pool:
+                pending = {pool.submit(batch, bi) for bi in range(nb)}
+                try:
+                    while pending:
+                        fin, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+                        self.check_cancel()
+                        for f in fin:
+                            gather(f.result())
+                            done += 1
+                        if fin and self.progress is not None:
+                            self.progress(done / nb)
+                except BaseException:
+                    self._stop.set()
+                    for f in pending:
+                        f.cancel()
+                    raise
         T_acc[~processed] = st.spp        # tiles with nothing in them, on transparent film
         rgb = rgb_acc / st.spp
         T = T_acc / st.spp
         alpha = 1.0 - T
         rgba = np.concatenate([rgb, alpha[:, None]], axis=1).reshape(H, W, 4).astype(np.float32)
         depth = np.where(np.isfinite(depth_acc), depth_acc, 1e10).reshape(H, W).astype(np.float32)
-        self.stats["seconds"] = time.perf_counter() - self.t_start
+        self._stats["seconds"] = time.perf_counter() - self.t_start
+        self._stats["threads"] = self.threads
         if self.progress is not None:
             self.progress(1.0)
-        return RenderResult(rgba, depth, T.reshape(H, W).astype(np.float32), self.stats)
+        return RenderResult(rgba, depth, T.reshape(H, W).astype(np.float32), self._stats)
+
+    def _render_batch(self, bi, b_tiles, bleaves, tiles_per_batch, ntx, offsets, pair_order,
+                      pstart):
+        """The rays of one batch of tiles through surfaces, volumes, atmosphere, background."""
+        cam, st, leaves, leaf = self.camera, self.st, self.leaves, self.st.leaf
+        tx0 = (b_tiles % ntx) * leaf
+        ty0 = (b_tiles // ntx) * leaf
+        pix, sidx, x, y, rstart, rcount = _tile_rays(cam, tx0, ty0, leaf, st.spp, offsets)
+        origins, dirs = cam.rays(x, y)
+        n = len(pix)
+        self.stats["rays"] += n
+        jit = _hash_uniform(pix * st.spp + sidx, st.seed) if st.jitter else np.full(n, 0.5)
+        film = zscan.Film(origins, dirs, self.atm)
+        t_stop = np.full(n, cam.far)
+        if self.occluder is not None:
+            t_stop = np.minimum(t_stop, self.occluder[pix])
+        bpairs = pair_order[_ranges(pstart[bleaves], pstart[bleaves + 1])]
+        ctx = dict(origins=origins, dirs=dirs, dlen=film.dlen, jit=jit, rstart=rstart,
+                   rcount=rcount, tile0=bi * tiles_per_batch, film=film)
+        hits = self._surface_hits(ctx, bpairs, t_stop)
+        if hits is not None:
+            t_stop = np.minimum(t_stop, hits[0])
+        ctx["t_stop"] = t_stop
+        vpairs = bpairs[np.isin(leaves.pair_obj[bpairs], [o.index for o in self.volumes])] \
+            if self.volumes else bpairs[:0]
+        if len(vpairs):
+            if self.exact:
+                self._exact_volumes(ctx, bleaves, vpairs)
+            else:
+                self._marched_volumes(ctx, bleaves, vpairs)
+        if hits is not None:
+            hr = np.nonzero(np.isfinite(hits[0]) & (hits[0] <= t_stop))[0]
+            film.composite(np.zeros(0, np.int64), np.zeros(0), np.zeros(0), np.zeros(0),
+                           np.zeros((0, 3)), hr, hits[0][hr], hits[1][hr])
+        if self.occluder is not None:
+            occ = np.nonzero(np.isfinite(t_stop) & (t_stop < cam.far) & ~film.done)[0]
+            film.gap_to(occ, t_stop[occ])
+            film.done[occ] = True          # what lies behind is the host renderer's
+        self.stats["terminated_rays"] += int(np.sum((film.T <= st.eps) & ~film.done))
+        film.finish(cam.far, st.background, st.film_transparent)
+        return film, pix
 
     # ------------------------------------------------------------------------------------------
     def _coefficients(self, ctx, pairs, oi):
