@@ -91,7 +91,7 @@ class _Settings:
         """World step along rays for one object, from the tolerance.
 
         The step resolves the finest feature the object's density has: its texture grid cells
-        (0.18 of a cell at tolerance 1e-3, from the full-contrast checkerboard of the hard-case suite), its soft edge band, and the light's variation (a 64th
+        (0.18 of a cell at tolerance 1e-3 on a full-contrast checkerboard, the hard-case suite's calibration; longer on smoother textures), its soft edge band, and the light's variation (a 64th
         of the object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's error being
         quadratic in the step."""
         scale = np.linalg.svd(obj.M[:3, :3], compute_uv=False)
@@ -100,13 +100,36 @@ class _Settings:
         extent = extent if np.isfinite(extent) and extent > 0 else 1.0
         feat = extent / 32.0
         if obj.texture is not None:
-            feat = min(feat, 0.18 * obj.texture.cell_size * float(scale.min()))
+            feat = min(feat, 0.18 * obj.texture.cell_size * float(scale.min())
+                       * _texture_smoothness(obj.texture))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
         return max(h, extent * 1e-6)
+
+
+def _texture_smoothness(tex):
+    """How much longer than on a full-contrast checkerboard the texture's steps may be.
+
+    The midpoint rule errs by h^2 f''/24 per step; on the grid, f'' is the second difference per
+    cell^2, which is 2 at most (a 0/1 checkerboard, the calibration case).  The step grows as
+    sqrt(2 / q) with q the 99th percentile of the grid's |second differences|, within [1, 5]."""
+    cached = getattr(tex, "_fc_smoothness", None)
+    if cached is None:
+        g = np.asarray(tex.grid, dtype=np.float32)
+        q = 0.0
+        for ax in range(g.ndim):
+            if g.shape[ax] >= 3:
+                d2 = np.abs(np.roll(g, 1, ax) - 2 * g + np.roll(g, -1, ax))
+                q = max(q, float(np.percentile(d2, 99)))
+        cached = float(np.clip(math.sqrt(2.0 / max(q, 1e-6)), 1.0, 5.0))
+        try:
+            tex._fc_smoothness = cached
+        except AttributeError:
+            pass
+    return cached
 
 
 def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
