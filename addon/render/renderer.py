@@ -273,7 +273,9 @@ class _Renderer:
         self.tstart = np.searchsorted(leaves.trip_pair[self.trip_order],
                                       np.arange(len(leaves.pair_cell) + 1))
         processed = np.zeros(npx, dtype=bool)
-        tile_empty = (not self.st.film_transparent or self.atm.active)
+        # tiles without cells see the background straight through: filled at the end, unless
+        # the atmosphere has something to add along their rays
+        tile_empty = self.atm.active
 
         def batch(bi):
             """Render batch bi; returns (pix, rgb, T, depth, stats) or None."""
@@ -327,7 +329,9 @@ class _Renderer:
                     for f in pending:
                         f.cancel()
                     raise
-        T_acc[~processed] = st.spp        # tiles with nothing in them, on transparent film
+        T_acc[~processed] = st.spp        # tiles with nothing in them
+        if not st.film_transparent:
+            rgb_acc[~processed] = st.spp * st.background
         rgb = rgb_acc / st.spp
         T = T_acc / st.spp
         alpha = 1.0 - T
