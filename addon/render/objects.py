@@ -184,13 +184,70 @@ class CompiledObject:
         return c.min(axis=0), c.max(axis=0)
 
     # point evaluation (object space) ------------------------------------------------------------
+    BRICKS = 6            # bricks per axis of the object's box, for perturbation pruning
+
+    def _support_boxes(self):
+        """Object-space boxes of the perturbations' supports (Q_i > 0); unbounded ones span
+        everything."""
+        if not hasattr(self, "_sboxes"):
+            lo = np.full((self.npert, 3), -np.inf)
+            hi = np.full((self.npert, 3), np.inf)
+            for k in range(self.npert):
+                if _positive_definite(-self.pcoef[k]):
+                    b = quadric_box(-self.pcoef[k])
+                    if b is None:               # empty support: never contributes
+                        lo[k], hi[k] = np.inf, -np.inf
+                    else:
+                        lo[k], hi[k] = b
+            self._sboxes = (lo, hi)
+        return self._sboxes
+
+    def _brick_lists(self):
+        """For a grid of bricks over the object's box, the perturbations whose support meets
+        each brick (so that F at a point costs only the perturbations near it)."""
+        if not hasattr(self, "_bricks"):
+            nb = self.BRICKS
+            lo, hi = self.box
+            size = np.maximum(hi - lo, 1e-300) / nb
+            slo, shi = self._support_boxes()
+            i0 = np.clip(np.floor((slo - lo) / size), 0, nb - 1).astype(np.int64)
+            i1 = np.clip(np.floor((shi - lo) / size), 0, nb - 1).astype(np.int64)
+            lists = [[] for _ in range(nb ** 3)]
+            for k in range(self.npert):
+                if np.any(slo[k] > shi[k]) or np.any(shi[k] < lo) or np.any(slo[k] > hi):
+                    continue
+                for a in range(i0[k, 0], i1[k, 0] + 1):
+                    for b in range(i0[k, 1], i1[k, 1] + 1):
+                        for c in range(i0[k, 2], i1[k, 2] + 1):
+                            lists[(a * nb + b) * nb + c].append(k)
+            self._bricks = (lo, size, [np.array(x, dtype=np.int64) for x in lists])
+        return self._bricks
+
     def F(self, p):
-        """F at object-space points (n, 3)."""
+        """F at object-space points (n, 3); with many perturbations each point evaluates only
+        those whose support box meets its brick of the object's box."""
         ph = qd.phi(p)
         v = ph @ self.coef
-        if self.npert:
+        if not self.npert:
+            return v
+        if self.npert <= 16 or len(p) * self.npert < 65536 or not np.all(np.isfinite(self.box[0])):
             q = np.maximum(ph @ self.pcoef.T, 0.0)
-            v = v + (q * q * q) @ self.amp
+            return v + (q * q * q) @ self.amp
+        lo, size, lists = self._brick_lists()
+        nb = self.BRICKS
+        ijk = np.clip(np.floor((p - lo) / size), 0, nb - 1).astype(np.int64)
+        bid = (ijk[:, 0] * nb + ijk[:, 1]) * nb + ijk[:, 2]
+        order = np.argsort(bid, kind="stable")
+        sb = bid[order]
+        starts = np.searchsorted(sb, np.arange(nb ** 3))
+        ends = np.searchsorted(sb, np.arange(nb ** 3), side="right")
+        for b in np.nonzero(ends > starts)[0]:
+            ks = lists[b]
+            if len(ks) == 0:
+                continue
+            idx = order[starts[b]:ends[b]]
+            q = np.maximum(ph[idx] @ self.pcoef[ks].T, 0.0)
+            v[idx] += (q * q * q) @ self.amp[ks]
         return v
 
     def gradient(self, p):

@@ -397,8 +397,21 @@ class _Renderer:
             perts = np.zeros(0, np.int64)
         # only the rays of the tiles where the object has cells
         tl = np.unique(self.tile_of_leaf[L.pair_cell[op]]) - ctx["tile0"]
-        rows = _ranges(ctx["rstart"][tl], ctx["rstart"][tl] + ctx["rcount"][tl])
-        return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts, rows=rows)
+        if len(perts) <= 48 or len(tl) < 2:
+            rows = _ranges(ctx["rstart"][tl], ctx["rstart"][tl] + ctx["rcount"][tl])
+            return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts, rows=rows)
+        # many perturbations: each tile's rays get only the perturbations live in its cells
+        ttile = self.tile_of_leaf[L.pair_cell[L.trip_pair[tsel]]] - ctx["tile0"]
+        tpert = L.trip_pert[tsel]
+        key = np.unique(ttile * (obj.npert + 1) + tpert)
+        kt, kp = key // (obj.npert + 1), key % (obj.npert + 1)
+        parts = []
+        for t in tl:
+            rows = np.arange(ctx["rstart"][t], ctx["rstart"][t] + ctx["rcount"][t])
+            sel = kp[np.searchsorted(kt, t):np.searchsorted(kt, t, side="right")]
+            parts.append((rows, zscan.RayCoefficients(obj, ctx["origins"][rows],
+                                                      ctx["dirs"][rows], sel)))
+        return zscan.RayCoefficients.assemble(len(ctx["origins"]), parts)
 
     def _items(self, ctx, pairs, t_stop=None):
         L = self.leaves

@@ -129,6 +129,31 @@ class RayCoefficients:
             self.clip0 = np.full(n, -np.inf)
             self.clip1 = np.full(n, np.inf)
 
+    @staticmethod
+    def assemble(n, parts):
+        """One RayCoefficients for n rays from pieces (rows, coefficients of those rows), each
+        with its own perturbations (padded with zero amplitudes to the largest count)."""
+        out = RayCoefficients.__new__(RayCoefficients)
+        K = max(rc.K for _, rc in parts)
+        out.K = K
+        out.pert_evals_saved = 0
+        for name, width in (("o", 3), ("d", 3), ("tm", None), ("base", 3), ("clip0", None),
+                            ("clip1", None)):
+            arr = np.zeros((n,) if width is None else (n, width))
+            for rows, rc in parts:
+                arr[rows] = getattr(rc, name)
+            setattr(out, name, arr)
+        for name in ("A", "B", "C", "amp"):
+            if K == 0:
+                setattr(out, name, None)
+                continue
+            arr = np.zeros((n, K))
+            for rows, rc in parts:
+                if rc.K:
+                    arr[rows, :rc.K] = getattr(rc, name)
+            setattr(out, name, arr)
+        return out
+
     def subset(self, idx):
         """The coefficients of rays idx, as a RayCoefficients of their own (row k = ray idx[k])."""
         out = RayCoefficients.__new__(RayCoefficients)
