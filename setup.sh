@@ -44,7 +44,7 @@ make_venv() {     # make_venv DIR VERSION PIP-ARGS...
 }
 
 # Blender 4.2 LTS ships numpy 1.26; the main environment matches it.
-make_venv "$ROOT/.venv" 3.11 "numpy==1.26.4" "OpenEXR>=3.2,<4" "pytest>=7" "bpy==4.2.0"
+make_venv "$ROOT/.venv" 3.11 "numpy==1.26.4" "OpenEXR>=3.2,<4" "pytest>=7" "jsonschema>=4" "bpy==4.2.0"
 
 if [ "${FCLOUDS_WITH_BPY5:-0}" = "1" ]; then
   # Blender 5.1+ (Python 3.13, numpy 2): the newest supported version, for the extension's tests.
