@@ -11,9 +11,9 @@ _modules_loaded = False
 
 def _modules():
     # imported lazily so that importing the package never needs bpy state
-    from . import properties, proxy, engine, compositing
+    from . import properties, proxy, engine, compositing, preset_menus
     from . import operators, ui
-    return (properties, operators, ui, engine, compositing, proxy)
+    return (properties, operators, preset_menus, ui, engine, compositing, proxy)
 
 
 def register():

@@ -10,6 +10,7 @@ onto the perturbation ellipsoid, ``fclouds.perturbation_amplitude`` is f_i.
 All properties keep the default ``ANIMATABLE`` option, so they can be keyframed and driven.
 """
 import bpy
+from .generators import KINDS
 from bpy.props import (BoolProperty, CollectionProperty, EnumProperty, FloatProperty,
                        FloatVectorProperty, IntProperty, PointerProperty, StringProperty)
 
@@ -177,6 +178,37 @@ class FCLOUDS_PG_object(bpy.types.PropertyGroup):
                             description="Specular reflection coefficient")
     shininess: FloatProperty(name="Shininess", default=20.0, min=1.0, soft_max=200.0,
                              description="Phong exponent (higher = smaller highlight)")
+
+    # ---- animation ----------------------------------------------------------------------------
+    wind: FloatVectorProperty(
+        name="Wind", size=3, default=(0.0, 0.0, 0.0), subtype="VELOCITY", unit="VELOCITY",
+        description="Wind velocity (world units per second, world axes): at scene time "
+                    "t = frame / fps the density texture moves by wind·t through the cloud "
+                    "and the perturbations drift by Drift × wind·t (applied at export)")
+    wind_drift: FloatProperty(
+        name="Drift", default=0.25, min=0.0, soft_max=1.0, subtype="FACTOR",
+        description="Fraction of the wind displacement by which the perturbations (bulges) "
+                    "drift relative to the base quadric (0: only the texture moves)")
+
+    # ---- generator (set by Add ▸ Functional Cloud, read by Regenerate) ------------------------
+    generator_kind: EnumProperty(
+        name="Generator", default="NONE",
+        items=[("NONE", "None", "Not made by a generator (Regenerate is unavailable)")]
+        + [(k, n, d) for k, n, d in KINDS],
+        description="Kind of cloud the generator built this object as")
+    generator_seed: IntProperty(
+        name="Seed", default=1, min=0,
+        description="Seed of the generator's layout (another seed, another cloud of the kind)")
+    generator_size: FloatProperty(
+        name="Size", default=2.0, min=0.001, soft_max=1000.0, unit="LENGTH",
+        description="Horizontal radius of the generated cloud's base (all lengths scale with "
+                    "it; density and noise frequency scale inversely, keeping the look)")
+    generator_bumps: IntProperty(
+        name="Bumps", default=12, min=0, max=64,
+        description="Number of bumps (Cumulus Classic only)")
+    generator_dims: FloatVectorProperty(
+        name="Radii", size=3, default=(2.0, 1.5, 1.0), min=0.01, subtype="XYZ_LENGTH",
+        description="Radii of the base ellipsoid (Cumulus Classic only)")
 
     # ---- viewport proxy -----------------------------------------------------------------------
     proxy_resolution: IntProperty(

@@ -1,13 +1,10 @@
 # SPDX-License-Identifier: GPL-3.0-or-later
 """Adding clouds, primitives and perturbations."""
-import math
-import random
-
 import bpy
-from bpy.props import EnumProperty, FloatProperty, FloatVectorProperty, IntProperty
+from bpy.props import BoolProperty, EnumProperty, FloatProperty, FloatVectorProperty, IntProperty
 from mathutils import Matrix, Vector
 
-from .. import proxy
+from .. import generators, proxy
 from ..properties import PRIMITIVES, UNBOUNDED
 from ..sync import export as ex
 
@@ -79,19 +76,81 @@ def _safe_proxy(op, ob):
         op.report({"WARNING"}, f"Proxy of '{ob.name}' not built: {e}")
 
 
+def apply_spec(context, ob, spec):
+    """Make ``ob`` the cloud of a generator spec (generators.generate): base quadric, bounds,
+    material, perturbation children (old ones removed) and, for a fog bank, the scene's
+    layered atmosphere. Records the generator parameters on the object for Regenerate."""
+    fc = ob.fclouds
+    for kid in ex.perturbation_children(ob):
+        bpy.data.objects.remove(kid, do_unlink=True)
+    fc.primitive = spec["primitive"]["type"].upper()
+    fc.radii = spec["primitive"]["radii"]
+    if spec["bounds"]:
+        fc.use_bounds = True
+        fc.bounds_min, fc.bounds_max = spec["bounds"]["min"], spec["bounds"]["max"]
+    else:
+        fc.use_bounds = False
+    for k, v in (spec["material"] or {}).items():
+        setattr(fc, k, v)
+    for p in spec["perturbations"]:
+        emp = new_perturbation(context, ob, tuple(p["center"]), tuple(p["radii"]),
+                               amplitude=p["amplitude"], name=f"{ob.name}.{p['name']}")
+        if p["rotation_z"]:
+            emp.rotation_euler = (0.0, 0.0, p["rotation_z"])
+    fc.perturbation_index = 0
+    atm = spec.get("atmosphere")
+    if atm and atm.get("layers"):
+        sfc = context.scene.fclouds
+        sfc.layers.clear()
+        z0 = ob.matrix_world.translation.z if ob.parent is None else 0.0
+        for la in atm["layers"]:
+            item = sfc.layers.add()
+            item.altitude = la["altitude"] + z0
+            item.color = la["color"]
+            item.attenuation = la["attenuation"]
+        sfc.layer_index = 0
+        sfc.use_layers = True
+    fc.generator_kind = spec["kind"]
+    fc.generator_seed = spec["seed"]
+    if spec["kind"] != "CLASSIC":
+        fc.generator_size = spec["size"]
+
+
+def _spec_from(kind, seed, size, bumps, dims):
+    return generators.generate(kind, seed=seed, size=size, bumps=bumps, dims=tuple(dims))
+
+
+KIND_ITEMS = [(k, n, d) for k, n, d in generators.KINDS]
+
+
+def _draw_generator_props(op, layout):
+    layout.prop(op, "kind")
+    layout.prop(op, "seed")
+    if op.kind == "CLASSIC":
+        layout.prop(op, "bumps")
+        layout.prop(op, "size")
+    else:
+        layout.prop(op, "scale")
+
+
 class FCLOUDS_OT_add_cloud(bpy.types.Operator):
-    """Add a cumulus cloud: an ellipsoid with seeded perturbation bumps"""
+    """Add a generated cloud (cumulus, stratus, cirrus, fog bank, smoke) from a seed"""
     bl_idname = "fclouds.add_cloud"
-    bl_label = "Cumulus Cloud"
+    bl_label = "Cloud"
     bl_options = {"REGISTER", "UNDO"}
 
+    kind: EnumProperty(name="Kind", items=KIND_ITEMS, default="CLASSIC",
+                       description="Kind of cloud to generate")
     seed: IntProperty(name="Seed", default=1, min=0,
-                      description="Random seed of the bump layout (another seed, another cloud)")
+                      description="Random seed of the layout (another seed, another cloud)")
+    scale: FloatProperty(name="Size", default=2.0, min=0.001, soft_max=1000.0, unit="LENGTH",
+                         description="Horizontal radius of the cloud's base (all kinds but "
+                                     "Cumulus Classic)")
     bumps: IntProperty(name="Bumps", default=12, min=0, max=64,
-                       description="Number of perturbation bumps on the cloud")
-    size: FloatVectorProperty(name="Size", size=3, default=(2.0, 1.5, 1.0), min=0.01,
+                       description="Number of perturbation bumps (Cumulus Classic)")
+    size: FloatVectorProperty(name="Radii", size=3, default=(2.0, 1.5, 1.0), min=0.01,
                               subtype="XYZ_LENGTH",
-                              description="Radii of the base ellipsoid")
+                              description="Radii of the base ellipsoid (Cumulus Classic)")
     location: FloatVectorProperty(name="Location", size=3, subtype="TRANSLATION",
                                   description="Where to place the cloud")
 
@@ -99,28 +158,75 @@ class FCLOUDS_OT_add_cloud(bpy.types.Operator):
         self.location = context.scene.cursor.location
         return self.execute(context)
 
+    def draw(self, context):
+        _draw_generator_props(self, self.layout)
+        self.layout.prop(self, "location")
+
     def execute(self, context):
-        ob = new_cloud_object(context, "Cloud", "ELLIPSOID", location=Vector(self.location))
-        a, b, c = self.size
-        ob.fclouds.radii = (a, b, c)
-        rng = random.Random(self.seed)
-        for i in range(self.bumps):
-            if i == self.bumps - 1 and self.bumps >= 4:
-                # a flattening dent at the base (cumulus have flat bottoms)
-                new_perturbation(context, ob, (0.0, 0.0, -1.15 * c), (1.3 * a, 1.3 * b, 0.6 * c),
-                                 amplitude=2.0, name=f"{ob.name}.base")
-                continue
-            # points on the upper part of the ellipsoid
-            phi = rng.uniform(0.0, 2.0 * math.pi)
-            cz = rng.uniform(-0.1, 0.95)
-            sr = math.sqrt(max(0.0, 1.0 - cz * cz))
-            centre = (a * sr * math.cos(phi) * 0.85, b * sr * math.sin(phi) * 0.85, c * cz * 0.8)
-            r = rng.uniform(0.45, 0.9) * min(a, b, c) * 1.1
-            radii = (r * rng.uniform(0.9, 1.2), r * rng.uniform(0.9, 1.2), r)
-            new_perturbation(context, ob, centre, radii, amplitude=-rng.uniform(0.6, 1.4),
-                             name=f"{ob.name}.bump.{i:03d}")
+        try:
+            spec = _spec_from(self.kind, self.seed, self.scale, self.bumps, self.size)
+        except ValueError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        name = "Cloud" if self.kind == "CLASSIC" else \
+            dict((k, n) for k, n, _d in generators.KINDS)[self.kind].replace(" ", "")
+        ob = new_cloud_object(context, name, "ELLIPSOID", location=Vector(self.location))
+        apply_spec(context, ob, spec)
+        ob.fclouds.generator_bumps = self.bumps
+        ob.fclouds.generator_dims = self.size
         context.view_layer.objects.active = ob
         ob.select_set(True)
+        _safe_proxy(self, ob)
+        return {"FINISHED"}
+
+
+class FCLOUDS_OT_regenerate_cloud(bpy.types.Operator):
+    """Rebuild the active generated cloud in place from its stored generator parameters
+    (change the seed or size here or in the cloud's Generator panel)"""
+    bl_idname = "fclouds.regenerate_cloud"
+    bl_label = "Regenerate Cloud"
+    bl_options = {"REGISTER", "UNDO"}
+
+    kind: EnumProperty(name="Kind", items=KIND_ITEMS, default="CLASSIC",
+                       description="Kind of cloud to generate")
+    seed: IntProperty(name="Seed", default=1, min=0, description="Random seed of the layout")
+    scale: FloatProperty(name="Size", default=2.0, min=0.001, soft_max=1000.0, unit="LENGTH",
+                         description="Horizontal radius of the cloud's base")
+    bumps: IntProperty(name="Bumps", default=12, min=0, max=64,
+                       description="Number of bumps (Cumulus Classic)")
+    size: FloatVectorProperty(name="Radii", size=3, default=(2.0, 1.5, 1.0), min=0.01,
+                              subtype="XYZ_LENGTH",
+                              description="Radii of the base ellipsoid (Cumulus Classic)")
+    use_stored: BoolProperty(name="From Object", default=True, options={"SKIP_SAVE"},
+                             description="Take kind, seed and size from the object's stored "
+                                         "generator parameters (off: use the values above)")
+
+    @classmethod
+    def poll(cls, context):
+        c = _active_cloud(context)
+        return c is not None and c.fclouds.generator_kind != "NONE"
+
+    def invoke(self, context, event):
+        return self.execute(context)
+
+    def draw(self, context):
+        _draw_generator_props(self, self.layout)
+
+    def execute(self, context):
+        ob = _active_cloud(context)
+        fc = ob.fclouds
+        if self.use_stored:
+            self.kind, self.seed = fc.generator_kind, fc.generator_seed
+            self.scale, self.bumps, self.size = fc.generator_size, fc.generator_bumps, \
+                fc.generator_dims
+            self.use_stored = False      # the redo panel edits the values from now on
+        try:
+            spec = _spec_from(self.kind, self.seed, self.scale, self.bumps, self.size)
+        except ValueError as e:
+            self.report({"ERROR"}, str(e))
+            return {"CANCELLED"}
+        apply_spec(context, ob, spec)
+        fc.generator_bumps, fc.generator_dims = self.bumps, self.size
         _safe_proxy(self, ob)
         return {"FINISHED"}
 
@@ -267,7 +373,9 @@ class VIEW3D_MT_fclouds_add(bpy.types.Menu):
     def draw(self, context):
         layout = self.layout
         layout.operator_context = "INVOKE_REGION_WIN"
-        layout.operator("fclouds.add_cloud", icon="OUTLINER_DATA_VOLUME")
+        for ident, name, _desc in generators.KINDS:
+            layout.operator("fclouds.add_cloud", text=name,
+                            icon="OUTLINER_DATA_VOLUME").kind = ident
         layout.separator()
         for ident, name, _desc, icon, _n in PRIMITIVES:
             layout.operator("fclouds.add_primitive", text=name, icon=icon).primitive = ident
@@ -277,7 +385,7 @@ def _add_menu(self, context):
     self.layout.menu(VIEW3D_MT_fclouds_add.bl_idname, icon="OUTLINER_DATA_VOLUME")
 
 
-classes = (FCLOUDS_OT_add_cloud, FCLOUDS_OT_add_primitive, FCLOUDS_OT_add_perturbation,
+classes = (FCLOUDS_OT_add_cloud, FCLOUDS_OT_regenerate_cloud, FCLOUDS_OT_add_primitive, FCLOUDS_OT_add_perturbation,
            FCLOUDS_OT_remove_perturbation, FCLOUDS_OT_select_perturbation,
            FCLOUDS_OT_update_proxy, VIEW3D_MT_fclouds_add)
 _reg, _unreg = bpy.utils.register_classes_factory(classes)

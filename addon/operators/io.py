@@ -3,11 +3,25 @@
 import os
 
 import bpy
-from bpy.props import BoolProperty, StringProperty
+from bpy.props import BoolProperty, IntProperty, StringProperty
 from bpy_extras.io_utils import ExportHelper, ImportHelper
 
 from ..sync import export as ex
 from ..sync import importer
+
+
+def frame_path(path, frame):
+    """``path`` with its last run of # replaced by the zero-padded frame number (at least as
+    many digits as #); without #, _#### is inserted before the extension."""
+    head, name = os.path.split(path)
+    if "#" not in name:
+        stem, ext = os.path.splitext(name)
+        name = stem + "_####" + (ext or ".json")
+    j = name.rindex("#")
+    i = j
+    while i > 0 and name[i - 1] == "#":
+        i -= 1
+    return os.path.join(head, name[:i] + str(frame).zfill(j - i + 1) + name[j + 1:])
 
 
 class FCLOUDS_OT_export_scene(bpy.types.Operator, ExportHelper):
@@ -21,9 +35,26 @@ class FCLOUDS_OT_export_scene(bpy.types.Operator, ExportHelper):
     filter_glob: StringProperty(default="*.json", options={"HIDDEN"})
     validate: BoolProperty(name="Validate", default=True,
                            description="Check the result with the renderer's validator")
+    animation: BoolProperty(
+        name="Frame Range", default=False,
+        description="Write one JSON per frame of the scene's frame range (or Start..End "
+                    "below): the file name's #### becomes the frame number, e.g. "
+                    "scene_####.json -> scene_0001.json (no # in the name: _#### is added)")
+    frame_start: IntProperty(name="Start", default=-1,
+                             description="First frame to write (-1: the scene's start frame)")
+    frame_end: IntProperty(name="End", default=-1,
+                           description="Last frame to write (-1: the scene's end frame)")
 
-    def execute(self, context):
-        path = bpy.path.abspath(self.filepath)
+    def draw(self, context):
+        layout = self.layout
+        layout.prop(self, "validate")
+        layout.prop(self, "animation")
+        row = layout.row(align=True)
+        row.active = self.animation
+        row.prop(self, "frame_start")
+        row.prop(self, "frame_end")
+
+    def _write(self, context, path):
         base = os.path.dirname(os.path.abspath(path))
         try:
             data = ex.export_scene(context.evaluated_depsgraph_get(), base_dir=base,
@@ -31,14 +62,42 @@ class FCLOUDS_OT_export_scene(bpy.types.Operator, ExportHelper):
         except ex.SyncError as e:
             for p in e.problems:
                 self.report({"ERROR"}, p)
-            return {"CANCELLED"}
+            return None
         from ..render import scene as fc_scene
         try:
             fc_scene.dump(data, path)
         except (OSError, ValueError) as e:
             self.report({"ERROR"}, f"Cannot write {path}: {e}")
+            return None
+        return data
+
+    def execute(self, context):
+        path = bpy.path.abspath(self.filepath)
+        if not self.animation:
+            data = self._write(context, path)
+            if data is None:
+                return {"CANCELLED"}
+            self.report({"INFO"}, f"Exported {len(data['objects'])} cloud(s) to {path}")
+            return {"FINISHED"}
+        scene = context.scene
+        f0 = scene.frame_start if self.frame_start < 0 else self.frame_start
+        f1 = scene.frame_end if self.frame_end < 0 else self.frame_end
+        if f1 < f0:
+            self.report({"ERROR"}, f"Frame range {f0}..{f1} is empty")
             return {"CANCELLED"}
-        self.report({"INFO"}, f"Exported {len(data['objects'])} cloud(s) to {path}")
+        keep = (scene.frame_current, scene.frame_subframe)
+        written = []
+        try:
+            for f in range(f0, f1 + 1):
+                scene.frame_set(f)
+                fpath = frame_path(path, f)
+                if self._write(context, fpath) is None:
+                    return {"CANCELLED"}
+                written.append(fpath)
+        finally:
+            scene.frame_set(keep[0], subframe=keep[1])
+        self.report({"INFO"}, f"Exported frames {f0}..{f1} to {len(written)} files "
+                              f"({written[0]} ...)")
         return {"FINISHED"}
 
 

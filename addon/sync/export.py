@@ -102,10 +102,12 @@ def relative_affine(child_eval, cloud_eval):
     return M
 
 
-def perturbation_dict(child_eval, cloud_eval, problems):
+def perturbation_dict(child_eval, cloud_eval, problems, drift=None):
     label = f"Perturbation '{child_eval.name}' of cloud '{cloud_eval.name}'"
     amp = child_eval.fclouds.perturbation_amplitude
     M = relative_affine(child_eval, cloud_eval)
+    if drift is not None:
+        M[:3, 3] += drift
     if not problems.check(_finite([amp]), f"{label}: fclouds.perturbation_amplitude is {amp} "
                                           "(must be a finite number)"):
         return None
@@ -201,8 +203,29 @@ def material_dict(fc, label, problems, base_dir=None):
     return d
 
 
-def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=None):
-    """Scene-format object of one evaluated cloud object (or an original one)."""
+def scene_time(scene):
+    """Scene time in seconds of the current (sub)frame: frame / fps (0 at frame 0)."""
+    fps = scene.render.fps / (scene.render.fps_base or 1.0)
+    return (scene.frame_current + scene.frame_subframe) / fps
+
+
+def wind_displacement(fc, Mw, time):
+    """Object-space displacement wind·time of a cloud (wind is in world axes), or None."""
+    if time is None or not any(fc.wind):
+        return None
+    w = np.array([float(v) for v in fc.wind]) * float(time)
+    try:
+        return np.linalg.solve(Mw[:3, :3], w)
+    except np.linalg.LinAlgError:
+        return None
+
+
+def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=None, time=None):
+    """Scene-format object of one evaluated cloud object (or an original one).
+
+    ``time`` (seconds) applies the cloud's wind: the texture moves by wind·time through the
+    cloud (noise offset −= displacement, in object space) and the perturbations drift by
+    wind_drift × displacement."""
     fc = ob_eval.fclouds
     label = _label(ob_eval)
     Mw = _np(ob_eval.matrix_world) if matrix_world is None else np.asarray(matrix_world)
@@ -217,6 +240,10 @@ def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=No
         mw = rt["matrix_value"]
     d = {"name": ob_eval.name, "matrix_world": mw,
          "primitive": primitive_dict(fc, label, problems)}
+    disp = wind_displacement(fc, Mw, time) if ok else None
+    drift = None if disp is None or not problems.check(
+        _finite(list(disp) + [fc.wind_drift]), f"{label}: fclouds.wind is NaN/inf") \
+        else disp * float(fc.wind_drift)
     perts = []
     orig = ob_eval.original if hasattr(ob_eval, "original") else ob_eval
     for child in perturbation_children(orig):
@@ -226,7 +253,7 @@ def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=No
             child_eval = child.evaluated_get(depsgraph)
         else:
             child_eval = child
-        p = perturbation_dict(child_eval, ob_eval, problems)
+        p = perturbation_dict(child_eval, ob_eval, problems, drift)
         if p is not None:
             perts.append(p)
     d["perturbations"] = perts
@@ -241,6 +268,9 @@ def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=No
         problems.append(f"{label}: the {fc.primitive.lower()} primitive is unbounded; enable "
                         "fclouds.use_bounds (Bounds) and give a box")
     d["material"] = material_dict(fc, label, problems, base_dir)
+    tex = d["material"].get("texture")
+    if drift is not None and tex and tex["type"] == "noise":
+        tex["offset"] = [float(o - v) for o, v in zip(tex["offset"], disp)]
     return d
 
 
@@ -410,21 +440,24 @@ def validate_with_renderer(data, base_dir=None):
     return [f"{_translate(p, data)}: {m}" for p, m in fc_scene.problems(data, base_dir=base_dir)]
 
 
-def export_scene(depsgraph, base_dir=None, size=None, check=True):
+def export_scene(depsgraph, base_dir=None, size=None, check=True, camera=None):
     """Scene description v1 of an evaluated depsgraph. Raises SyncError on bad values.
 
     ``size`` overrides the render size (width, height); ``base_dir`` makes texture file paths
-    relative to it (for files written next to a JSON)."""
+    relative to it (for files written next to a JSON); ``camera`` replaces the scene camera
+    by a ready scene-format camera dict (the 3D viewport's view)."""
     scene = depsgraph.scene_eval if hasattr(depsgraph, "scene_eval") else depsgraph.scene
     problems = _Problems()
     width, height = size if size else render_size(scene)
-    cam = scene.camera.evaluated_get(depsgraph) if scene.camera else None
-    data = {"format": FORMAT, "version": VERSION,
-            "camera": camera_dict(scene, cam, problems, width, height)}
+    if camera is None:
+        cam = scene.camera.evaluated_get(depsgraph) if scene.camera else None
+        camera = camera_dict(scene, cam, problems, width, height)
+    data = {"format": FORMAT, "version": VERSION, "camera": camera}
+    t = scene_time(scene)
     objects = []
     for ob in depsgraph.objects:
         if is_cloud(ob):
-            objects.append(cloud_dict(ob, problems, base_dir, depsgraph))
+            objects.append(cloud_dict(ob, problems, base_dir, depsgraph, time=t))
     objects.sort(key=lambda o: o["name"])
     data["objects"] = objects
     bg = world_color(scene.world)

@@ -2,6 +2,7 @@
 """Object properties / 3D view N-panel for clouds, render settings, fog and layers."""
 import bpy
 
+from .. import preset_menus
 from ..sync import export as ex
 
 ENGINE_ID = "FUNCTIONAL_CLOUDS"
@@ -82,10 +83,31 @@ def draw_cloud(layout, context, ob):
     row.prop(fc, "proxy_resolution")
     row.prop(fc, "proxy_auto", text="", icon="FILE_REFRESH")
     col.operator("fclouds.update_proxy", icon="MESH_ICOSPHERE")
+    draw_generator(col, fc)
+    col.separator()
+    col.label(text="Wind")
+    col.prop(fc, "wind", text="")
+    col.prop(fc, "wind_drift")
     problems = ex._Problems()
     ex.cloud_dict(ob, problems)
     for msg in problems[:4]:
         col.label(text=msg, icon="ERROR")
+
+
+def draw_generator(layout, fc):
+    if fc.generator_kind == "NONE":
+        return
+    layout.separator()
+    box = layout.box()
+    box.prop(fc, "generator_kind")
+    row = box.row(align=True)
+    row.prop(fc, "generator_seed")
+    if fc.generator_kind == "CLASSIC":
+        row.prop(fc, "generator_bumps")
+        box.prop(fc, "generator_dims")
+    else:
+        row.prop(fc, "generator_size")
+    box.operator("fclouds.regenerate_cloud", icon="FILE_REFRESH")
 
 
 def draw_material(layout, ob):
@@ -157,6 +179,7 @@ class FCLOUDS_PT_object_material(bpy.types.Panel):
         return context.object is not None and ex.is_cloud(context.object)
 
     def draw(self, context):
+        preset_menus.draw_look_header(self.layout)
         self.layout.use_property_split = True
         draw_material(self.layout, context.object)
 
@@ -190,7 +213,8 @@ class FCLOUDS_PT_view3d_add(bpy.types.Panel):
 
     def draw(self, context):
         col = self.layout.column(align=True)
-        col.operator("fclouds.add_cloud", icon="OUTLINER_DATA_VOLUME")
+        col.operator_menu_enum("fclouds.add_cloud", "kind", text="Add Cloud",
+                               icon="OUTLINER_DATA_VOLUME")
         col.operator_menu_enum("fclouds.add_primitive", "primitive")
 
 
@@ -211,6 +235,7 @@ class FCLOUDS_PT_render(_RenderPanel, bpy.types.Panel):
     def draw(self, context):
         sfc = context.scene.fclouds
         layout = self.layout
+        preset_menus.draw_quality_header(layout)
         layout.use_property_split = True
         layout.prop(sfc, "quality_preset")
         col = layout.column()
