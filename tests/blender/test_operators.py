@@ -46,12 +46,13 @@ def test_save_load_round_trip(ops_result):
 
 
 def test_undo_in_background(ops_result):
+    """Undo (with the background window in the context) takes back a property edit and the
+    whole add-cloud operator."""
     u = ops_result["undo"]
-    # In background mode (no window) ed.undo's poll fails: documented in docs/blender.md.
-    if "error" in u:
-        assert "poll" in u["error"]
-    else:
-        assert u["undone"] == u["before"] < u["after"]
+    assert "error" not in u, u
+    assert u["add"] == ["FINISHED"] and u["after"] > u["before"]
+    assert u["density_undone"] == pytest.approx(7.5)
+    assert u["undone"] == u["before"]
 
 
 def test_bad_values_clear_reports(ops_result):

@@ -127,14 +127,32 @@ out["kid_amp"] = [k.fclouds.perturbation_amplitude for k in c2.children
                   if k.fclouds.is_perturbation][0]
 
 # ---- undo --------------------------------------------------------------------------------
+# Background mode has a window manager with one window; ed.undo runs with it in the context.
 try:
+    win = bpy.context.window_manager.windows[0]
     bpy.ops.ed.undo_push(message="before")
     n_before = len(bpy.data.objects)
-    bpy.ops.fclouds.add_cloud(seed=9, bumps=3)
+    r_add = bpy.ops.fclouds.add_cloud(seed=9, bumps=3)    # REGISTER|UNDO: pushes its own step
     n_after = len(bpy.data.objects)
-    r = bpy.ops.ed.undo()
-    out["undo"] = {"result": list(r), "before": n_before, "after": n_after,
-                   "undone": len(bpy.data.objects)}
+    cloud = [o for o in bpy.data.objects if o.fclouds.is_cloud][-1]
+    name = cloud.name
+    cloud.fclouds.density = 7.5
+    bpy.ops.ed.undo_push(message="density")
+    cloud.fclouds.density = 1.25
+    bpy.ops.ed.undo_push(message="density again")
+    with bpy.context.temp_override(window=win):
+        bpy.ops.ed.undo()
+    dens_undone = bpy.data.objects[name].fclouds.density
+    steps = 0
+    while len(bpy.data.objects) > n_before and steps < 4:
+        with bpy.context.temp_override(window=win):
+            if not bpy.ops.ed.undo.poll():
+                break
+            bpy.ops.ed.undo()
+        steps += 1
+    out["undo"] = {"add": list(r_add), "before": n_before, "after": n_after,
+                   "density_undone": dens_undone, "undone": len(bpy.data.objects),
+                   "steps": steps}
 except RuntimeError as e:
     out["undo"] = {"error": str(e)}
 
