@@ -167,6 +167,46 @@ def render_frame(depsgraph, size=None, window=None, progress=None, cancel=None,
     return result, data
 
 
+def _view_key(rv3d, w, h):
+    return (tuple(tuple(r) for r in rv3d.view_matrix), tuple(tuple(r) for r in
+                                                           rv3d.window_matrix), w, h)
+
+
+def viewport_camera(rv3d, width, height, scene=None):
+    """Scene-format camera of a 3D viewport (region_data): its view matrix inverse and the
+    field of view / shift read back from its projection (window) matrix, so camera view,
+    zoom and lens shift are all honoured."""
+    V = np.array(rv3d.view_matrix, dtype=np.float64)
+    P = np.array(rv3d.window_matrix, dtype=np.float64)
+    M = np.linalg.inv(V)
+    L = max(width, height)
+    persp = bool(rv3d.is_perspective)
+    near, far = 0.01, 1000.0
+    if persp:
+        # P[2][2] = (f + n)/(n - f), P[2][3] = 2fn/(n - f)
+        a, b = P[2][2], P[2][3]
+        if abs(a - 1.0) > 1e-12 and abs(a + 1.0) > 1e-12:
+            near, far = b / (a - 1.0), b / (a + 1.0)
+        fov_y = 2.0 * np.degrees(np.arctan(1.0 / P[1][1]))
+        s = 2.0 / (P[1][1] * height)
+        shift = [float(P[0][2] / (P[0][0] * L * s)), float(P[1][2] / (P[1][1] * L * s))]
+        cam = {"type": "perspective", "fov_y_deg": float(min(max(fov_y, 1e-3), 179.0))}
+    else:
+        a, b = P[2][2], P[2][3]
+        if abs(a) > 1e-12:
+            near, far = (b + 1.0) / a, (b - 1.0) / a
+        oh = 2.0 / P[1][1]
+        s = oh / height
+        shift = [float(-P[0][3] / P[0][0] / (L * s)), float(-P[1][3] / P[1][1] / (L * s))]
+        cam = {"type": "orthographic", "ortho_height": float(oh)}
+        near = max(0.0, near)
+    near = float(max(near, 1e-4)) if persp else float(near)
+    far = float(max(far, near * 1.0001 + 1e-6))
+    cam.update({"matrix_world": [[float(v) for v in row] for row in M], "width": int(width),
+                "height": int(height), "near": near, "far": far, "shift": shift})
+    return cam
+
+
 class FunctionalCloudsRenderEngine(bpy.types.RenderEngine):
     bl_idname = ENGINE_ID
     bl_label = "Functional Clouds"
@@ -176,6 +216,82 @@ class FunctionalCloudsRenderEngine(bpy.types.RenderEngine):
 
     def __init__(self, *args, **kwargs):
         super().__init__(*args, **kwargs)
+        self._vp = None          # viewport: ProgressiveScheduler
+        self._vp_key = None      # (view matrix, window matrix, size) of the last export
+        self._vp_tex = None      # (generation, level, GPUTexture)
+        self._vp_dirty = True
+
+    def __del__(self):
+        vp = getattr(self, "_vp", None)
+        if vp is not None:
+            vp.stop(timeout=0.5)
+
+    # ---- 3D viewport Rendered mode ------------------------------------------------------------
+    def view_update(self, context, depsgraph):
+        """Scene edited (or viewport just switched to Rendered): export on this (main) thread
+        and restart the progressive worker."""
+        self._vp_dirty = True
+        self._viewport_restart(context, depsgraph)
+
+    def _viewport_restart(self, context, depsgraph):
+        from . import viewport
+        region, rv3d = context.region, context.region_data
+        if region is None or rv3d is None:
+            return
+        w, h = max(1, region.width), max(1, region.height)
+        cam = viewport_camera(rv3d, w, h, depsgraph.scene)
+        self._vp_key = _view_key(rv3d, w, h)
+        try:
+            data = ex.export_scene(depsgraph, size=(w, h), check=False, camera=cam)
+        except ex.SyncError as e:
+            self._vp_error = "; ".join(e.problems[:3])
+            self.update_stats("", "Functional Clouds | " + self._vp_error)
+            return
+        self._vp_error = None
+        if self._vp is None:
+            self._vp = viewport.ProgressiveScheduler(on_frame=None)
+        self._vp.restart(data)
+        self._vp_dirty = False
+
+    def view_draw(self, context, depsgraph):
+        """Draw the newest finished pass; re-export when the view or region changed; keep
+        asking for redraws until the full-resolution pass is in."""
+        region, rv3d = context.region, context.region_data
+        if region is None or rv3d is None:
+            return
+        w, h = max(1, region.width), max(1, region.height)
+        if self._vp_dirty or self._vp_key != _view_key(rv3d, w, h):
+            self._viewport_restart(context, depsgraph)
+        vp = self._vp
+        frame = vp.latest() if vp is not None else None
+        if frame is not None:
+            self._draw_frame(context, depsgraph, frame, w, h)
+        if vp is not None:
+            if vp.error:
+                self.update_stats("", f"Functional Clouds | {vp.error}")
+            elif frame is not None:
+                lv = "full" if frame.level == 1 else f"1/{frame.level}"
+                self.update_stats("", f"Functional Clouds | viewport {lv} "
+                                      f"({frame.seconds:.2f} s)")
+            if not vp.done():
+                self.tag_redraw()
+
+    def _draw_frame(self, context, depsgraph, frame, w, h):
+        import gpu
+        from gpu_extras.presets import draw_texture_2d
+        key = (frame.generation, frame.level)
+        if self._vp_tex is None or self._vp_tex[0] != key:
+            rgba = np.ascontiguousarray(np.flipud(frame.rgba), dtype=np.float32)
+            fh, fw = rgba.shape[:2]
+            buf = gpu.types.Buffer("FLOAT", fh * fw * 4, rgba.ravel())
+            tex = gpu.types.GPUTexture((fw, fh), format="RGBA16F", data=buf)
+            self._vp_tex = (key, tex)
+        tex = self._vp_tex[1]
+        gpu.state.blend_set("ALPHA_PREMULT")
+        self.bind_display_space_shader(depsgraph.scene)
+        draw_texture_2d(tex, (0, 0), w, h)
+        self.unbind_display_space_shader()
+        gpu.state.blend_set("NONE")
 
     def _fail(self, msg):
         self.report({"ERROR"}, msg)
