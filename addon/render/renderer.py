@@ -91,9 +91,11 @@ class _Settings:
         """World step along rays for one object, from the tolerance.
 
         The step resolves the finest feature the object's density has: its texture grid cells
-        (0.18 of a cell at tolerance 1e-3 on a full-contrast checkerboard, the hard-case suite's calibration; longer on smoother textures), its soft edge band, and the light's variation (a 64th
-        of the object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's error being
-        quadratic in the step."""
+        (0.18 of a cell at tolerance 1e-3 on a full-contrast checkerboard, the hard-case suite's
+        calibration; longer on smoother textures), its soft edge band and the light's variation
+        (a 64th of the object), and, in lit media, the light's decay inside a dense medium (an
+        optical depth of 0.2 per step: the midpoint rule on exp(-tau) errs by tau^2/12); it
+        scales with sqrt(tolerance / 1e-3), the midpoint rule's error being quadratic in it."""
         scale = np.linalg.svd(obj.M[:3, :3], compute_uv=False)
         ext = (obj.box[1] - obj.box[0]) * float(scale.min())
         extent = float(np.min(ext))
@@ -104,6 +106,8 @@ class _Settings:
                        * _texture_smoothness(obj.texture))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
+        if self.lit and obj.kind == "volume" and obj.sigma0 > 0:
+            feat = min(feat, 0.2 / obj.sigma0)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
