@@ -1,6 +1,5 @@
 """Artist experience: generators + regenerate, presets, wind/keyframes/frame-range export,
 animation render (issue 6)."""
-import copy
 import glob
 import importlib
 import json
