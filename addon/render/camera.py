@@ -24,6 +24,8 @@ import math
 
 import numpy as np
 
+from .quadrics import transform
+
 
 def _orthonormal(R):
     """Nearest rotation to R (drops any scale or shear of the camera's matrix)."""
@@ -83,7 +85,7 @@ class Camera:
 
     def project(self, points_world):
         """Perspective transform: world points (n, 3) -> (pixel x, pixel y, depth t)."""
-        pc = (np.asarray(points_world, float) - self.eye) @ self.R
+        pc = transform(np.asarray(points_world, float) - self.eye, self.R.T)
         t = -pc[:, 2]
         if self.perspective:
             with np.errstate(divide="ignore", invalid="ignore"):
@@ -96,7 +98,7 @@ class Camera:
     def unproject(self, x, y, t):
         """Inverse perspective transform: pixel coordinates and depth -> world points."""
         sx, sy = self.screen(x, y)
-        return self.camera_points(sx, sy, t) @ self.R.T + self.eye
+        return transform(self.camera_points(sx, sy, t), self.R, self.eye)
 
     # rays -------------------------------------------------------------------------------------
     def rays(self, x, y):
@@ -108,9 +110,9 @@ class Camera:
         n = sx.shape[0]
         if self.perspective:
             dc = np.stack([sx, sy, -np.ones(n)], axis=1)
-            return np.broadcast_to(self.eye, (n, 3)).copy(), dc @ self.R.T
+            return np.broadcast_to(self.eye, (n, 3)).copy(), transform(dc, self.R)
         oc = np.stack([sx, sy, np.zeros(n)], axis=1)
-        return oc @ self.R.T + self.eye, np.broadcast_to(-self.R[:, 2], (n, 3)).copy()
+        return transform(oc, self.R, self.eye), np.broadcast_to(-self.R[:, 2], (n, 3)).copy()
 
     def cell_corners(self, x0, y0, x1, y1, t0, t1):
         """Camera-space corners (m, 8, 3) of frustum cells: pixel rectangles x depth ranges.

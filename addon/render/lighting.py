@@ -32,6 +32,7 @@ import math
 import numpy as np
 
 from .errors import RenderCancelled
+from .quadrics import transform
 
 __all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
 
@@ -240,7 +241,7 @@ class DirectionalGrid(_Grid):
         if not hasattr(self, "_to_grid"):
             self._to_grid = (self.R.T / self.h, self.origin / self.h)
         M, off = self._to_grid
-        f = (np.asarray(points, dtype=np.float64) @ M - off).astype(np.float32)
+        f = (transform(np.asarray(points, dtype=np.float64), M.T) - off).astype(np.float32)
         return self._lookup(f[:, 0], f[:, 1], f[:, 2])
 
 
@@ -279,7 +280,7 @@ class PerspectiveGrid(_Grid):
         self._accumulate(density, opaque, col_o, col_d, o[2], h[2], (lo, hi), cancel)
 
     def local(self, points):
-        p = (np.asarray(points, dtype=np.float64) - self.L) @ self.R.T
+        p = transform(np.asarray(points, dtype=np.float64) - self.L, self.R)
         return p
 
     def optical_depth(self, points, p=None):

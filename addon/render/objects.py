@@ -288,7 +288,7 @@ class CompiledObject:
         return self.sigma0 * s * self.tau(t)
 
     def to_object(self, points_world):
-        return points_world @ self.Minv[:3, :3].T + self.Minv[:3, 3]
+        return qd.transform(points_world, self.Minv[:3, :3], self.Minv[:3, 3])
 
 
 class CompiledScene:

@@ -19,6 +19,17 @@ import numpy as np
 COEFF_NAMES = ("xx", "yy", "zz", "xy", "xz", "yz", "x", "y", "z", "c")
 
 
+def transform(points, L, t=None):
+    """points (..., 3) -> points @ L.T + t, written as three broadcast multiply-adds: numpy's
+    matmul is slow (no BLAS) for an inner dimension of 3."""
+    p = np.asarray(points)
+    L = np.asarray(L)
+    out = p[..., 0:1] * L[:, 0] + p[..., 1:2] * L[:, 1] + p[..., 2:3] * L[:, 2]
+    if t is not None:
+        out += t
+    return out
+
+
 def coefficients_from_dict(d):
     return np.array([float(d.get(k, 0.0)) for k in COEFF_NAMES], dtype=np.float64)
 
@@ -92,7 +103,7 @@ def ray_coefficients(coefs, p0, d):
     a = f2 @ quad
     f1 = np.stack([2 * px * dx, 2 * py * dy, 2 * pz * dz,
                    px * dy + py * dx, px * dz + pz * dx, py * dz + pz * dy], axis=1)
-    b = f1 @ quad + d @ coefs[:, 6:9].T
+    b = f1 @ quad + transform(d, coefs[:, 6:9])
     c = phi(p0) @ coefs.T
     return a, b, c
 

@@ -19,6 +19,8 @@ import math
 
 import numpy as np
 
+from .quadrics import transform
+
 
 class Leaves:
     """Leaf cells: screen tiles x depth ranges, the objects in each, and their live perturbations.
@@ -101,7 +103,7 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
             if len(sel) == 0:
                 continue
             M = cam_to_obj[oi]
-            co = cc[pair_cell[sel]] @ M[:3, :3].T + M[:3, 3]        # (n, 8, 3) object space
+            co = transform(cc[pair_cell[sel]], M[:3, :3], M[:3, 3])   # (n, 8, 3) object space
             cmin = co.min(axis=1)
             cmax = co.max(axis=1)
             outside = np.any((cmax < o.box[0]) | (cmin > o.box[1]), axis=1)

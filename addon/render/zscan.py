@@ -62,8 +62,8 @@ class RayCoefficients:
             return
         Minv = obj.Minv
         n = len(origins)
-        self.o = origins @ Minv[:3, :3].T + Minv[:3, 3]
-        self.d = dirs @ Minv[:3, :3].T
+        self.o = qd.transform(origins, Minv[:3, :3], Minv[:3, 3])
+        self.d = qd.transform(dirs, Minv[:3, :3])
         centre = 0.5 * (obj.box[0] + obj.box[1])
         dd = np.einsum("ij,ij->i", self.d, self.d)
         # reparametrise about the point of the ray closest to the object's centre
