@@ -576,7 +576,7 @@ class Film:
         Tb = T0[:, None] * np.exp(-(ctau - tau))
         if self.atm is None:
             w = L * _phi1(tau)
-            self.rgb[rows] += np.einsum("mc,mck->mk", Tb * w, j)
+            self.rgb[rows] += np.matmul((Tb * w)[:, None, :], j)[:, 0, :]
         else:
             m, C = sigma.shape
             rr = np.repeat(rows, C)
