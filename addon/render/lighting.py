@@ -417,8 +417,9 @@ class LightRig:
                     u, v, _ = _frame(d)
                     for r, phi, wgt in rule:
                         dd = d * math.cos(r) + math.sin(r) * (math.cos(phi) * u + math.sin(phi) * v)
+                        # a soft sun's grids share the node budget
                         g = DirectionalGrid(density, self.bounds, dd, self.h_across, self.h_along, opaque, cancel,
-                                            self.max_nodes)
+                                            self.max_nodes / len(rule))
                         e["grids"].append((wgt, g))
                         nodes += int(np.prod(g.shape))
                         evaluated += g.evaluated
