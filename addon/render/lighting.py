@@ -236,6 +236,16 @@ class DirectionalGrid(_Grid):
         col_d = np.broadcast_to(self.w, col_o.shape)
         self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel)
 
+    def ray_frame(self, origins, dirs):
+        """Grid coordinates of ray origins and the grid-space step per unit t (float32).
+        (Not cached on the grid: batches of rays run in several threads.)"""
+        if not hasattr(self, "_to_grid"):
+            self._to_grid = (self.R.T / self.h, self.origin / self.h)
+        M, off = self._to_grid
+        og = (transform(np.asarray(origins, dtype=np.float64), M.T) - off).astype(np.float32)
+        dg = transform(np.asarray(dirs, dtype=np.float64), M.T).astype(np.float32)
+        return og, dg
+
     def optical_depth(self, points):
         # grid coordinates in one float64 product (exact far from the origin), then float32
         if not hasattr(self, "_to_grid"):
@@ -514,6 +524,61 @@ class LightRig:
                 for ka, kb, kc in self.octaves:
                     acc += kb * phase(cos, kc * g, kc * g2, blend) * np.exp(-ka * tau)
                 S += (acc * inv)[:, None] * e["I"]
+        return S
+
+    def inscatter_rays(self, origins, dirs, udirs, r, t, g=0.0, g2=0.0, blend=0.0, cache=None):
+        """inscatter at the points origins[r] + t dirs[r] of a batch of rays, seen along
+        udirs[r] (unit): the same S, computed faster where it can be.  For a sun the phase is
+        constant along a ray, and its grids are looked up at coordinates stepped along each ray
+        (grid-space origin + t x grid-space direction, float32); other lights take points.
+        cache: a dict owned by the caller for one batch of rays (grid frames, per-ray phases)."""
+        cache = {} if cache is None else cache
+        r = np.asarray(r)
+        t = np.asarray(t, dtype=np.float64)
+        m = len(r)
+        S = np.zeros((m, 3), dtype=np.float32)
+        S += self.ambient.astype(np.float32)
+        pts = None
+        for e in self.entries:
+            if e["kind"] == "ambient":
+                continue
+            if e["kind"] == "sun":
+                ck = ("cos", id(e))
+                if ck not in cache:
+                    cache[ck] = -(udirs @ e["dir"])          # (n,): per ray
+                cos = cache[ck]
+                if e["grids"]:
+                    taus = []
+                    for w, grid in e["grids"]:
+                        fk = ("frame", id(grid))
+                        if fk not in cache:
+                            cache[fk] = grid.ray_frame(origins, dirs)
+                        og, dg = cache[fk]
+                        f = np.take(og, r, axis=0) + t.astype(np.float32)[:, None] * np.take(dg, r, axis=0)
+                        taus.append((w, grid._lookup(f[:, 0], f[:, 1], f[:, 2])))
+                else:
+                    taus = [(1.0, np.zeros(m))]
+                acc = np.zeros(m, dtype=np.float32)
+                for ka, kb, kc in self.octaves:
+                    ph = np.take(phase(cos, kc * g, kc * g2, blend), r).astype(np.float32)
+                    T = sum(np.float32(w) * np.exp(np.float32(-ka) * tt.astype(np.float32))
+                            for w, tt in taus)
+                    acc += np.float32(kb) * ph * T
+                S += acc[:, None] * e["E"].astype(np.float32)
+            else:
+                if pts is None:
+                    pts = np.take(origins, r, axis=0) + t[:, None] * np.take(dirs, r, axis=0)
+                one = LightRig.__new__(LightRig)
+                one.__dict__.update(self.__dict__)
+                one.entries = [e]
+                one.ambient = np.zeros(3)
+                one._ao_grid = None
+                S += one.inscatter(pts, np.take(udirs, r, axis=0), g, g2, blend).astype(np.float32)
+        if self._ao_grid is not None:
+            if pts is None:
+                pts = np.take(origins, r, axis=0) + t[:, None] * np.take(dirs, r, axis=0)
+            S += (np.exp(-self._ao_grid.optical_depth(pts))[:, None]
+                  * self.ambient_occluded).astype(np.float32)
         return S
 
     def shade_surface(self, points, normals, view_dirs, material, color=None, visibility=None):

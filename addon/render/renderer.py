@@ -701,10 +701,10 @@ class _Renderer:
             alb = obj.albedo.astype(f32)
         if self.rig is not None:
             li, lc = np.nonzero(sg > 0)
-            lr = rows[li]
-            pw = np.take(ctx["origins"], lr, axis=0) + ts[li, lc, None] * np.take(ctx["dirs"], lr, axis=0)
             S = np.zeros((m, C, 3), dtype=f32)
-            S[li, lc] = self.rig.inscatter(pw, np.take(ctx["film"].udirs, lr, axis=0), *obj.phase)
+            S[li, lc] = self.rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
+                                                rows[li], ts[li, lc], *obj.phase,
+                                                cache=ctx.setdefault("light_cache", {}))
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
             ji = alb * (sg[..., None] * st.ambient.astype(f32))
