@@ -11,35 +11,14 @@ import numpy as np
 
 from fclouds import scene as sc
 
+from reference import look_at, trs  # noqa: F401  (scene helpers, shared with test_render)
+
 
 # ---------------------------------------------------------------------------------- scenes
-def look_at(pos, at, up=(0, 0, 1)):
-    pos, at, up = (np.asarray(v, dtype=float) for v in (pos, at, up))
-    f = at - pos
-    f /= np.linalg.norm(f)
-    r = np.cross(f, up)
-    r /= np.linalg.norm(r)
-    u = np.cross(r, f)
-    M = np.eye(4)
-    M[:3, 0], M[:3, 1], M[:3, 2], M[:3, 3] = r, u, -f, pos
-    return M.tolist()
-
-
 def translate(M, t):
     M = np.array(M, dtype=float)
     M[:3, 3] += np.asarray(t, float)
     return M.tolist()
-
-
-def trs(t=(0, 0, 0), rot_axis=(0, 0, 1), angle=0.0, scale=(1, 1, 1)):
-    a = np.asarray(rot_axis, float)
-    a /= np.linalg.norm(a)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-    M = np.eye(4)
-    M[:3, :3] = R @ np.diag(scale)
-    M[:3, 3] = t
-    return M
 
 
 def persp(pos, at, fov=40.0, w=32, h=24, near=0.01, far=1000.0, up=(0, 0, 1), **kw):

@@ -18,6 +18,18 @@ def look_at(pos, at, up=(0, 0, 1)):
     return M.tolist()
 
 
+def trs(t=(0, 0, 0), rot_axis=(0, 0, 1), angle=0.0, scale=(1, 1, 1)):
+    """4x4 object matrix: translation t, rotation by angle about rot_axis, then scale."""
+    a = np.asarray(rot_axis, float)
+    a /= np.linalg.norm(a)
+    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
+    R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
+    M = np.eye(4)
+    M[:3, :3] = R @ np.diag(scale)
+    M[:3, 3] = t
+    return M
+
+
 def pixel_rays(cam, W=None, H=None):
     """World rays (origin, unit direction, depth per unit length) through pixel centres,
     row 0 = top, straight from the camera convention in docs/scene-format.md."""

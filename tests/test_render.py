@@ -9,7 +9,7 @@ import pytest
 from fclouds import RenderCancelled, render_scene
 from fclouds import scene as sc
 
-from reference import look_at, march, pixel_rays
+from reference import look_at, march, pixel_rays, trs
 
 
 def make_scene(objects, cam=None, **extra):
@@ -37,17 +37,6 @@ def ellipsoid(radii, M=None, density=1.0, **kw):
     return {"name": "e", "matrix_world": (np.eye(4) if M is None else np.asarray(M)).tolist(),
             "primitive": {"type": "ellipsoid", "radii": list(radii)},
             "material": volume(density, **kw)}
-
-
-def trs(t=(0, 0, 0), rot_axis=(0, 0, 1), angle=0.0, scale=(1, 1, 1)):
-    a = np.asarray(rot_axis, float)
-    a /= np.linalg.norm(a)
-    K = np.array([[0, -a[2], a[1]], [a[2], 0, -a[0]], [-a[1], a[0], 0]])
-    R = np.eye(3) + math.sin(angle) * K + (1 - math.cos(angle)) * K @ K
-    M = np.eye(4)
-    M[:3, :3] = R @ np.diag(scale)
-    M[:3, 3] = t
-    return M
 
 
 def ellipsoid_chords(scene, obj_index=0):
