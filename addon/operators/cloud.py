@@ -282,54 +282,55 @@ class FCLOUDS_OT_add_perturbation(bpy.types.Operator):
         return {"FINISHED"}
 
 
-class FCLOUDS_OT_remove_perturbation(bpy.types.Operator):
-    """Remove the active perturbation of the active cloud"""
-    bl_idname = "fclouds.remove_perturbation"
-    bl_label = "Remove Perturbation"
+class _ActivePerturbation:
+    """Shared by the operators that act on one perturbation of the active cloud."""
     bl_options = {"REGISTER", "UNDO"}
 
     index: IntProperty(name="Index", default=-1,
-                       description="Perturbation to remove (-1: the list's active one)")
+                       description="Perturbation to act on (-1: the list's active one)")
 
     @classmethod
     def poll(cls, context):
         c = _active_cloud(context)
         return c is not None and len(ex.perturbation_children(c)) > 0
 
-    def execute(self, context):
+    def target(self, context):
+        """(cloud, its perturbation children, index), or None after reporting a bad index."""
         cloud = _active_cloud(context)
         kids = ex.perturbation_children(cloud)
         i = self.index if self.index >= 0 else cloud.fclouds.perturbation_index
         if not 0 <= i < len(kids):
             self.report({"ERROR"}, f"No perturbation {i} on '{cloud.name}'")
+            return None
+        return cloud, kids, i
+
+
+class FCLOUDS_OT_remove_perturbation(_ActivePerturbation, bpy.types.Operator):
+    """Remove the active perturbation of the active cloud"""
+    bl_idname = "fclouds.remove_perturbation"
+    bl_label = "Remove Perturbation"
+
+    def execute(self, context):
+        t = self.target(context)
+        if t is None:
             return {"CANCELLED"}
+        cloud, kids, i = t
         bpy.data.objects.remove(kids[i], do_unlink=True)
         cloud.fclouds.perturbation_index = max(0, min(i, len(kids) - 2))
         _safe_proxy(self, cloud)
         return {"FINISHED"}
 
 
-class FCLOUDS_OT_select_perturbation(bpy.types.Operator):
+class FCLOUDS_OT_select_perturbation(_ActivePerturbation, bpy.types.Operator):
     """Select the active perturbation (to move/scale/rotate it in the viewport)"""
     bl_idname = "fclouds.select_perturbation"
     bl_label = "Select Perturbation"
-    bl_options = {"REGISTER", "UNDO"}
-
-    index: IntProperty(name="Index", default=-1,
-                       description="Perturbation to select (-1: the list's active one)")
-
-    @classmethod
-    def poll(cls, context):
-        c = _active_cloud(context)
-        return c is not None and len(ex.perturbation_children(c)) > 0
 
     def execute(self, context):
-        cloud = _active_cloud(context)
-        kids = ex.perturbation_children(cloud)
-        i = self.index if self.index >= 0 else cloud.fclouds.perturbation_index
-        if not 0 <= i < len(kids):
-            self.report({"ERROR"}, f"No perturbation {i} on '{cloud.name}'")
+        t = self.target(context)
+        if t is None:
             return {"CANCELLED"}
+        cloud, kids, i = t
         for o in context.selected_objects:
             o.select_set(False)
         kid = kids[i]
