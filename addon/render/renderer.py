@@ -106,12 +106,36 @@ class _Settings:
                        * _texture_smoothness(obj.texture))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
+        if obj.edge > 0:
+            feat = min(feat, _soft_band(obj) * float(scale.min()))
         if self.lit and obj.kind == "volume" and obj.sigma0 > 0:
             feat = min(feat, 0.2 / obj.sigma0)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
         return max(h, extent * 1e-6)
+
+
+def _soft_band(obj, n=20000):
+    """Object-space thickness of a soft edge: the band -w < F < 0 is w / |grad F| thick, and
+    perturbations can make F far steeper than the base quadric (small bulges of large
+    amplitude).  Estimated from points sampled in the object's box (deterministic): w over the
+    90th percentile of |grad F| in the band."""
+    cached = getattr(obj, "_fc_band", None)
+    if cached is not None:
+        return cached
+    lo, hi = obj.box
+    band = float(np.min(hi - lo)) / 64.0
+    if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+        rng = np.random.default_rng(12345)
+        p = lo + (hi - lo) * rng.random((n, 3))
+        Fv = obj.F(p)
+        near = (Fv < 0) & (Fv > -obj.edge)
+        if near.sum() >= 50:
+            g = np.linalg.norm(obj.gradient(p[near]), axis=1)
+            band = obj.edge / max(float(np.percentile(g, 90)), 1e-300)
+    obj._fc_band = band
+    return band
 
 
 def _texture_smoothness(tex):
