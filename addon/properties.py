@@ -265,8 +265,21 @@ class FCLOUDS_PG_scene(bpy.types.PropertyGroup):
                          description="Jitter sample positions inside pixels")
     seed: IntProperty(name="Seed", default=0, min=0,
                       description="Random seed of the sample jitter")
+    use_multiple_scattering: BoolProperty(
+        name="Multiple Scattering", default=False,
+        description="Approximate light scattered more than once (Wrenninge octaves): brighter, "
+                    "softer cloud interiors without path tracing")
+    ms_octaves: IntProperty(
+        name="Octaves", default=4, min=1, max=16,
+        description="Number of scattering octaves (1 = single scattering)")
+    ms_a: FloatProperty(name="Extinction Factor", default=0.5, min=0.0, max=1.0,
+                        description="Octave k sees the light's extinction × a^k")
+    ms_b: FloatProperty(name="Contribution Factor", default=0.5, min=0.0, max=1.0,
+                        description="Octave k contributes × b^k")
+    ms_c: FloatProperty(name="Eccentricity Factor", default=0.5, min=0.0, max=1.0,
+                        description="Octave k scatters with the phase eccentricity × c^k")
     leaf_tile: EnumProperty(
-        name="Leaf Tile", default="8",
+        name="Leaf Tile", default="16",
         items=[(str(n), f"{n} px", f"Leaf cells of {n}×{n} pixels") for n in (1, 2, 4, 8, 16, 32)],
         description="Screen tile size (pixels) of subdivision leaf cells")
     ambient_strength: FloatProperty(

@@ -223,6 +223,11 @@ def apply_settings(data, scene):
         sfc.use_max_step = False
     if "leaf_tile" in r:
         sfc.leaf_tile = str(int(r["leaf_tile"]))
+    ms = r.get("multiple_scattering")
+    sfc.use_multiple_scattering = ms is not None
+    if ms is not None:
+        sfc.ms_octaves = int(ms.get("octaves", 4))
+        sfc.ms_a, sfc.ms_b, sfc.ms_c = (float(ms.get(k, 0.5)) for k in ("a", "b", "c"))
     scene.render.film_transparent = bool(data.get("film_transparent", False))
     bg = data.get("background", [0.0, 0.0, 0.0])
     if scene.world is None:

@@ -249,6 +249,10 @@ class FCLOUDS_PT_render(_RenderPanel, bpy.types.Panel):
         col.prop(sfc, "jitter")
         col.prop(sfc, "seed")
         col.prop(sfc, "leaf_tile")
+        col.prop(sfc, "use_multiple_scattering")
+        if sfc.use_multiple_scattering:
+            for k in ("ms_octaves", "ms_a", "ms_b", "ms_c"):
+                col.prop(sfc, k)
         col.prop(sfc, "ambient_strength")
         col.prop(sfc, "ambient_occlusion")
 
