@@ -618,14 +618,12 @@ class _Renderer:
         same = np.zeros(len(lt), dtype=bool)
         same[1:] = (lt[1:] == lt[:-1]) & (t0[1:] == t1[:-1]) & np.all(mask[1:] == mask[:-1], 1) \
             & np.all(full[1:] == full[:-1], 1)
-        grp = np.cumsum(~same) - 1
         heads = np.nonzero(~same)[0]
         tails = np.append(heads[1:], len(lt)) - 1
         e_tile, e_t0, e_t1 = lt[heads], t0[heads], t1[tails]
         e_mask, e_full = mask[heads], full[heads]
         steps = np.array([st.steps[o] for o in vids])
         e_h = np.where(e_mask, steps[None, :], np.inf).min(axis=1)
-        del grp
         ntiles = len(ctx["rstart"])
         tfirst = np.searchsorted(e_tile, np.arange(ntiles))
         tlast = np.searchsorted(e_tile, np.arange(ntiles), side="right")

@@ -495,7 +495,6 @@ class Film:
             ray, ta, tb, sigma, j = ray[ok], ta[ok], tb[ok], sigma[ok], j[ok]
         if len(ray):
             # elementary intervals of the union of pieces: events sorted by (ray, t)
-            m = len(ray)
             er = np.concatenate([ray, ray])
             et = np.concatenate([ta, tb])
             ds = np.concatenate([sigma, -sigma])
