@@ -86,9 +86,10 @@ def _extent_bounds(primitive_radii, perts, base_z=None, margin=0.05):
             continue
         c = np.asarray(p["center"], float)
         pr = np.asarray(p["radii"], float)
-        if p["rotation_z"]:
-            h = max(pr[0], pr[1])
-            pr = np.array([h, h, pr[2]])
+        if p["rotation_z"]:   # exact half-extents of the ellipsoid rotated about Z
+            ct, st = math.cos(p["rotation_z"]), math.sin(p["rotation_z"])
+            pr = np.array([math.hypot(pr[0] * ct, pr[1] * st),
+                           math.hypot(pr[0] * st, pr[1] * ct), pr[2]])
         lo = np.minimum(lo, c - pr)
         hi = np.maximum(hi, c + pr)
     pad = margin * float(np.max(hi - lo))
@@ -123,14 +124,65 @@ def _keep_above(center, radii, base_z, margin):
 
 CUMULUS = {
     # base radii (a, b, c), base plane (fraction of c below the centre), bumps,
-    # bump radius at the bottom and the top (fractions of a), amplitudes, elevation range
+    # bump radius at the bottom and the top (fractions of min(a, c)), amplitudes, elevation
+    # range (sin of the latitude on the base), inset of the bump centres (fraction of the
+    # base radii: < 1, so every centre is inside the base ellipsoid and the bump is attached)
     "CUMULUS_HUMILIS": dict(radii=(1.0, 0.8, 0.45), base=0.3, n=8, r=(0.28, 0.42),
-                            amp=(0.6, 1.0), elev=(0.0, 0.75), density=5.0, edge=0.25),
-    "CUMULUS_MEDIOCRIS": dict(radii=(1.0, 0.85, 0.7), base=0.35, n=12, r=(0.3, 0.55),
-                              amp=(0.7, 1.2), elev=(-0.05, 0.85), density=5.0, edge=0.2),
-    "CUMULUS_CONGESTUS": dict(radii=(0.9, 0.8, 1.25), base=0.45, n=12, r=(0.3, 0.6),
-                              amp=(0.8, 1.3), elev=(-0.1, 0.9), density=6.0, edge=0.15),
+                            amp=(0.6, 1.0), elev=(0.0, 0.75), inset=0.85, scale_r=1.0,
+                            density=5.0, edge=0.25),
+    # mediocris: about as tall as wide; a domed top of large bumps near the surface
+    "CUMULUS_MEDIOCRIS": dict(radii=(0.8, 0.72, 0.95), base=0.45, n=12, r=(0.3, 0.55),
+                              amp=(1.3, 2.0), elev=(0.1, 0.9), inset=0.92, scale_r=None,
+                              crown=True,
+                              density=5.0, edge=0.2),
+    # congestus: a tower clearly taller than wide; the cauliflower top is added on it
+    "CUMULUS_CONGESTUS": dict(radii=(0.62, 0.58, 1.6), base=0.3, n=12, r=(0.35, 0.65),
+                              amp=(1.2, 1.8), elev=(0.15, 0.9), inset=0.92, scale_r=None,
+                              crown=True,
+                              density=6.0, edge=0.15),
 }
+
+
+def field(primitive_radii, perts, points, skip=None):
+    """F of an ellipsoid base with ellipsoidal perturbations at ``points`` (..., 3), object
+    space (docs/scene-format.md: F = Q + sum f_i max(Q_i, 0)^3, negative inside; rotated
+    perturbations about Z). ``skip``: index of a perturbation to leave out."""
+    pts = np.asarray(points, float)
+    r = np.asarray(primitive_radii, float)
+    F = ((pts / r) ** 2).sum(-1) - 1.0
+    for i, p in enumerate(perts):
+        if i == skip:
+            continue
+        d = pts - np.asarray(p["center"], float)
+        t = p["rotation_z"]
+        if t:
+            ct, st = math.cos(t), math.sin(t)
+            d = np.stack([ct * d[..., 0] + st * d[..., 1], -st * d[..., 0] + ct * d[..., 1],
+                          d[..., 2]], -1)
+        qi = 1.0 - ((d / np.asarray(p["radii"], float)) ** 2).sum(-1)
+        F = F + p["amplitude"] * np.maximum(qi, 0.0) ** 3
+    return F
+
+
+def _surface_along(radii, perts, origin, direction, t_max, steps=64):
+    """Distance from ``origin`` (inside the form, F < 0) along the unit ``direction`` to the
+    surface F = 0 (the first crossing, bisected), or ``t_max`` if there is none before it."""
+    ts = np.linspace(0.0, t_max, steps + 1)
+    F = field(radii, perts, origin[None, :] + ts[:, None] * direction[None, :])
+    out = np.nonzero(F >= 0.0)[0]
+    if not out.size:
+        return t_max
+    k = int(out[0])
+    if k == 0:
+        return 0.0
+    a, b = ts[k - 1], ts[k]
+    for _ in range(30):
+        m = 0.5 * (a + b)
+        if field(radii, perts, origin + m * direction) < 0.0:
+            a = m
+        else:
+            b = m
+    return float(a)
 
 
 def _cumulus(kind, rng):
@@ -139,26 +191,43 @@ def _cumulus(kind, rng):
     a, b, c = radii
     base_z = -p["base"] * c
     margin = 0.02
+    unit = a if p["scale_r"] else min(a, c)
     perts = []
     for i in range(p["n"]):
-        centre, s = _upper_point(rng, radii, *p["elev"])
+        centre, s = _upper_point(rng, radii, *p["elev"], inset=p["inset"])
         h = (s - p["elev"][0]) / (p["elev"][1] - p["elev"][0])   # 0 at the bottom .. 1 top
-        r = (p["r"][0] + (p["r"][1] - p["r"][0]) * h) * a * rng.uniform(0.85, 1.15)
+        r = (p["r"][0] + (p["r"][1] - p["r"][0]) * h) * unit * rng.uniform(0.85, 1.15)
         br = np.array([r * rng.uniform(0.9, 1.25), r * rng.uniform(0.9, 1.25), r * 0.9])
         amp = -rng.uniform(*p["amp"]) * (0.8 + 0.4 * h)
         centre, br = _keep_above(centre, br, base_z, margin * c)
         perts.append(_pert(f"bump.{i:03d}", centre, br, amp))
+    if p.get("crown"):
+        # the crown: the largest bump, near the top of the base, so the top is a dome
+        # (highest in the middle) rather than a saddle between two side bumps
+        r = p["r"][1] * unit * rng.uniform(1.05, 1.2)
+        off = rng.uniform(-0.15, 0.15, size=2) * np.array([a, b])
+        centre = np.array([off[0], off[1], c * p["inset"] * 0.95])
+        br = np.array([r * rng.uniform(1.0, 1.2), r * rng.uniform(1.0, 1.2), r * 0.9])
+        centre, br = _keep_above(centre, br, base_z, margin * c)
+        perts.append(_pert(f"bump.{p['n']:03d}", centre, br, -rng.uniform(*p["amp"]) * 1.2))
     if kind == "CUMULUS_CONGESTUS":
-        # cauliflower: small bumps on the upper surface of the upper bumps
-        tops = sorted(perts, key=lambda q: -(q["center"][2] + q["radii"][2]))[:6]
+        # cauliflower: smaller bumps on the upper surface of the upper bumps. Each one is
+        # attached: its centre is put a fraction of its radius *inside* the surface of the
+        # form built so far (found along a ray from the parent bump's centre), so it overlaps
+        # its parent and its neighbours instead of floating above the outline.
+        tops = sorted(perts, key=lambda q: -(q["center"][2] + q["radii"][2]))[:5]
         k = 0
         for t in tops:
             tc, tr = np.array(t["center"]), np.array(t["radii"])
             for _ in range(3):
-                d, _s = _upper_point(rng, tr, 0.2, 0.9, inset=0.95)
-                rr = float(np.min(tr)) * rng.uniform(0.35, 0.5)
+                d, _s = _upper_point(rng, np.ones(3), 0.35, 0.95, inset=1.0)
+                d /= np.linalg.norm(d)
+                rr = float(np.min(tr)) * rng.uniform(0.5, 0.65)
+                ts = _surface_along(radii, perts, tc, d, 3.0 * float(np.max(tr)))
+                cc = tc + d * max(0.0, ts - 0.3 * rr)
                 br = np.array([rr, rr, rr * 0.9])
-                perts.append(_pert(f"cauli.{k:03d}", tc + d, br, -rng.uniform(0.6, 1.0)))
+                cc, br = _keep_above(cc, br, base_z, margin * c)
+                perts.append(_pert(f"cauli.{k:03d}", cc, br, -rng.uniform(1.5, 2.2)))
                 k += 1
     bounds = _extent_bounds(radii, perts, base_z)
     mat = _material(density=p["density"], edge=p["edge"], noise_frequency=1.2,
@@ -190,19 +259,24 @@ def _stratus(rng):
 
 
 def _cirrus(rng):
-    radii = np.array([1.6, 0.6, 0.08])
+    # A dent-carved base: the thin base ellipsoid is cancelled by a broad carving perturbation
+    # (F = Q + 2 (1 - |x/2r|^2)^3 >= 0.84 everywhere inside it), so the base carries no density
+    # at all and only the wisps (amplitude -2.2 .. -3.2, well below -0.84) make cloud: separate
+    # thin streaks, the base only tapering them at its rim.
+    radii = np.array([1.8, 0.8, 0.15])
     streak = rng.uniform(-0.4, 0.4)            # main direction of the wisps (about Z)
-    perts = []
-    for i in range(9):
-        t = (i / 8.0 - 0.5) * 2.0
-        along = np.array([math.cos(streak), math.sin(streak), 0.0])
-        across = np.array([-math.sin(streak), math.cos(streak), 0.0])
-        c = along * rng.uniform(-0.6, 0.6) + across * t * 0.5 + np.array(
-            [0.0, 0.0, rng.uniform(-0.03, 0.05)])
-        length = rng.uniform(0.6, 1.1)
-        br = (length, rng.uniform(0.07, 0.12), rng.uniform(0.07, 0.1))
-        perts.append(_pert(f"wisp.{i:03d}", c, br, -rng.uniform(2.0, 3.0),
-                           rotation_z=streak + rng.uniform(-0.15, 0.15)))
+    along = np.array([math.cos(streak), math.sin(streak), 0.0])
+    across = np.array([-math.sin(streak), math.cos(streak), 0.0])
+    perts = [_pert("dent", (0.0, 0.0, 0.0), 2.0 * radii, 2.0)]
+    n = 7
+    for i in range(n):
+        t = (i / (n - 1) - 0.5) * 2.0 + rng.uniform(-0.12, 0.12)
+        c = along * rng.uniform(-0.5, 0.5) + across * t * 0.55 + np.array(
+            [0.0, 0.0, rng.uniform(-0.02, 0.03)])
+        length = rng.uniform(0.7, 1.2)
+        br = (length, rng.uniform(0.08, 0.12), rng.uniform(0.09, 0.12))
+        perts.append(_pert(f"wisp.{i:03d}", c, br, -rng.uniform(2.2, 3.2),
+                           rotation_z=streak + rng.uniform(-0.12, 0.12)))
     mat = _material(density=12.0, edge=0.6, albedo=[0.97, 0.97, 1.0], texture_mode="INVERSE",
                     noise_frequency=3.0, noise_octaves=4, noise_gain=0.6, phase_g=0.7,
                     phase_g2=-0.2, phase_blend=0.1)

@@ -142,3 +142,79 @@ def test_each_kind_renders(kind):
     assert alpha.max() > 0.3, kind
     assert (alpha > 0.05).mean() > 0.01          # not a single pixel: a visible cloud
     assert r.rgba[..., :3].max() > 0.0
+
+
+def _form(spec, size):
+    """Height above the base and horizontal widths of the F < 0 region (grid sampled)."""
+    lo, hi = g.extent(spec)
+    n = 72
+    P = np.stack(np.meshgrid(*[np.linspace(lo[k], hi[k], n) for k in range(3)],
+                             indexing="ij"), -1)
+    inside = g.field(spec["primitive"]["radii"], spec["perturbations"], P) < 0
+    inside &= P[..., 2] >= spec["base_z"]
+    pts = P[inside]
+    ext = pts.max(0) - pts.min(0)
+    return pts[:, 2].max() - spec["base_z"], ext[0], ext[1]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 7, 123])
+def test_mediocris_about_as_tall_as_wide(seed):
+    h, wx, wy = _form(g.generate("CUMULUS_MEDIOCRIS", seed=seed, size=2.0), 2.0)
+    assert 0.8 <= h / max(wx, wy) and h / min(wx, wy) <= 1.3, (h, wx, wy)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 7, 123])
+def test_congestus_towering(seed):
+    h, wx, wy = _form(g.generate("CUMULUS_CONGESTUS", seed=seed, size=2.0), 2.0)
+    assert h / max(wx, wy) > 1.2, (h, wx, wy)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 3, 7])
+def test_congestus_top_bumps_attached(seed):
+    spec = g.generate("CUMULUS_CONGESTUS", seed=seed, size=2.0)
+    radii, perts = spec["primitive"]["radii"], spec["perturbations"]
+    for i, p in enumerate(perts):
+        # every bump (the cauliflower ones included) has its centre inside the form
+        # made by the others: it grows out of its parent, it does not float above it
+        if p["amplitude"] < 0:
+            assert g.field(radii, perts, np.array(p["center"]), skip=i) < 0, p["name"]
+    cauli = [i for i, p in enumerate(perts) if p["name"].startswith("cauli")]
+    # and they overlap their neighbours (each one's centre is inside another's support)
+    for i in cauli:
+        c = np.array(perts[i]["center"])
+        near = [j for j, q in enumerate(perts) if j != i and q["amplitude"] < 0
+                and (((c - q["center"]) / np.array(q["radii"])) ** 2).sum() < 1]
+        assert near, perts[i]["name"]
+
+
+def _support(p, P):
+    """Points of P inside the support (Q_i > 0) of perturbation p (rotated about Z)."""
+    d = P - np.array(p["center"])
+    t = p["rotation_z"]
+    ct, st = np.cos(t), np.sin(t)
+    d = np.stack([ct * d[:, 0] + st * d[:, 1], -st * d[:, 0] + ct * d[:, 1], d[:, 2]], -1)
+    return ((d / np.array(p["radii"])) ** 2).sum(-1) < 1.0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 5])
+def test_cirrus_density_only_in_the_wisps(seed):
+    spec = g.generate("CIRRUS", seed=seed, size=2.0)
+    radii, perts = spec["primitive"]["radii"], spec["perturbations"]
+    lo, hi = g.extent(spec)
+    P = lo + (hi - lo) * np.random.default_rng(0).random((200_000, 3))
+    dense = g.field(radii, perts, P) < 0
+    wisps = [p for p in perts if p["name"].startswith("wisp")]
+    in_wisp = np.zeros(len(P), bool)
+    for p in wisps:
+        in_wisp |= _support(p, P)
+    assert dense.sum() > 100                             # there is cloud
+    assert (dense & ~in_wisp).sum() <= 0.01 * dense.sum()   # the base carries none of it
+    # separate streaks: a line across the streak direction crosses several dense runs
+    ang = np.mean([p["rotation_z"] for p in wisps])
+    across = np.array([-np.sin(ang), np.cos(ang), 0.0])
+    best = 0
+    for z in np.linspace(-0.05, 0.05, 5):
+        line = np.linspace(-2.0, 2.0, 2000)[:, None] * across + [0.0, 0.0, z]
+        d = (g.field(radii, perts, line) < 0).astype(int)
+        best = max(best, int((np.diff(d) == 1).sum()))
+    assert best >= 3
