@@ -21,12 +21,15 @@ look of the texture do not depend on the size. Layout rules, by kind:
 * cumulus (humilis < mediocris < congestus, flatter to taller): an ellipsoid clipped by the
   bounds at ``base_z`` (the flat base). Bumps sit on the upper part of the base; their radius
   grows with height (larger bulges at the top) and every bump's ellipsoid stays above the base
-  plane (cz − rz ≥ base_z), so nothing bulges below it. Congestus adds a second generation of
-  smaller bumps on the top of the upper bumps (the cauliflower top).
+  plane (cz − rz ≥ base_z), so nothing bulges below it. Mediocris (about as tall as wide) and
+  congestus (a tower, clearly taller than wide) have a crown bump for a domed top; congestus
+  adds a second generation of smaller bumps on the top of the upper bumps (the cauliflower
+  top), each centred just inside the surface of the form so far (attached, overlapping).
 * stratus: a wide, thin ellipsoid sheet with broad low undulations on top and a few carving
   (positive-amplitude) holes; clipped flat below.
-* cirrus: a thin base with long, narrow wisps rotated about Z around one streak direction;
-  inverse texture (eroded, fibrous edges), low density.
+* cirrus: a thin base cancelled by a broad carving dent (the base alone has no density), with
+  long, narrow, separate wisps rotated about Z around one streak direction that carry all the
+  density; inverse texture (eroded, fibrous edges).
 * fog bank: a wide low dome sitting on the ground (base_z = 0 at the object origin), soft edge,
   low density; it also sets up a layered atmosphere near the ground.
 * smoke puff: a ball with bumps all around it (no flat base), grey albedo, finer noise.
@@ -271,7 +274,7 @@ def _cirrus(rng):
     n = 7
     for i in range(n):
         t = (i / (n - 1) - 0.5) * 2.0 + rng.uniform(-0.12, 0.12)
-        c = along * rng.uniform(-0.5, 0.5) + across * t * 0.55 + np.array(
+        c = along * rng.uniform(-0.5, 0.5) + across * t * 0.45 + np.array(
             [0.0, 0.0, rng.uniform(-0.02, 0.03)])
         length = rng.uniform(0.7, 1.2)
         br = (length, rng.uniform(0.08, 0.12), rng.uniform(0.09, 0.12))
