@@ -86,6 +86,9 @@ class _Settings:
             else:
                 self.lit = True
         self.steps = [self.object_step(o) for o in cscene.objects]
+        # lit media: at most this optical depth per step (the midpoint rule on the light's decay
+        # errs by tau^2/12), applied per cell from the extinction the cell can hold
+        self.tau_step = 0.2 * math.sqrt(self.tol / 1e-3) if self.lit else None
 
     def object_step(self, obj):
         """World step along rays for one object, from the tolerance.
@@ -93,9 +96,9 @@ class _Settings:
         The step resolves the finest feature the object's density has: its texture grid cells
         (0.18 of a cell at tolerance 1e-3 on a full-contrast checkerboard, the hard-case suite's
         calibration; longer on smoother textures), its soft edge band and the light's variation
-        (a 64th of the object), and, in lit media, the light's decay inside a dense medium (an
-        optical depth of 0.2 per step: the midpoint rule on exp(-tau) errs by tau^2/12); it
-        scales with sqrt(tolerance / 1e-3), the midpoint rule's error being quadratic in it."""
+        (a 64th of the object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's
+        error being quadratic in it.  In lit media the step is also capped per cell by the
+        optical depth it may hold (``tau_step``, see _marched_volumes)."""
         scale = np.linalg.svd(obj.M[:3, :3], compute_uv=False)
         ext = (obj.box[1] - obj.box[0]) * float(scale.min())
         extent = float(np.min(ext))
@@ -108,8 +111,6 @@ class _Settings:
             feat = min(feat, extent / 64.0)
         if obj.edge > 0:
             feat = min(feat, _soft_band(obj) * float(scale.min()))
-        if self.lit and obj.kind == "volume" and obj.sigma0 > 0:
-            feat = min(feat, 0.2 / obj.sigma0)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
@@ -590,6 +591,21 @@ class _Renderer:
             if pieces:
                 film.composite(*(np.concatenate([p[k] for p in pieces]) for k in range(5)))
 
+    def _sigma_bound(self, oids, F_lo):
+        """Upper bound of an object's extinction over cells where F >= F_lo: sigma0 times the
+        largest edge factor s(F) there times the largest texture factor."""
+        out = np.zeros(len(oids))
+        for oi in np.unique(oids):
+            o = self.cscene.objects[oi]
+            m = oids == oi
+            s = np.ones(int(m.sum())) if o.edge <= 0 else np.clip(-F_lo[m] / o.edge, 0.0, 1.0)
+            tmax = 1.0
+            if o.texture is not None:
+                lo_t, hi_t = o.texture.value_range
+                tmax = (1.0 - lo_t) if o.inverse else hi_t
+            out[m] = o.sigma0 * s * tmax
+        return out
+
     # marched Z-scan -------------------------------------------------------------------------------
     def _marched_volumes(self, ctx, bleaves, vpairs):
         L, st, film = self.leaves, self.st, ctx["film"]
@@ -609,12 +625,16 @@ class _Renderer:
         mask[pl, pv] = True
         edge = np.array([self.cscene.objects[o].edge for o in vids])
         full[pl, pv] = L.pair_hi[vpairs] <= -edge[pv]
+        # the largest extinction each cell can hold (from F's lower bound over it): in lit
+        # media a step holds an optical depth of at most st.tau_step
+        sig = np.zeros((nb, nv))
+        sig[pl, pv] = self._sigma_bound(vids[pv], L.pair_lo[vpairs])
         lt = self.tile_of_leaf[bleaves] - ctx["tile0"]
         order = np.lexsort((L.t0[bleaves], lt))
         lt, t0, t1 = lt[order], L.t0[bleaves][order], L.t1[bleaves][order]
-        mask, full = mask[order], full[order]
+        mask, full, sig = mask[order], full[order], sig[order]
         has = mask.any(axis=1)
-        lt, t0, t1, mask, full = lt[has], t0[has], t1[has], mask[has], full[has]
+        lt, t0, t1, mask, full, sig = lt[has], t0[has], t1[has], mask[has], full[has], sig[has]
         same = np.zeros(len(lt), dtype=bool)
         same[1:] = (lt[1:] == lt[:-1]) & (t0[1:] == t1[:-1]) & np.all(mask[1:] == mask[:-1], 1) \
             & np.all(full[1:] == full[:-1], 1)
@@ -624,6 +644,9 @@ class _Renderer:
         e_mask, e_full = mask[heads], full[heads]
         steps = np.array([st.steps[o] for o in vids])
         e_h = np.where(e_mask, steps[None, :], np.inf).min(axis=1)
+        if st.tau_step is not None and len(heads):
+            e_sig = np.maximum.reduceat(sig.sum(axis=1), heads)
+            e_h = np.minimum(e_h, st.tau_step / np.maximum(e_sig, 1e-300))
         ntiles = len(ctx["rstart"])
         tfirst = np.searchsorted(e_tile, np.arange(ntiles))
         tlast = np.searchsorted(e_tile, np.arange(ntiles), side="right")
