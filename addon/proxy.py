@@ -173,7 +173,7 @@ def marching_tetrahedra(values, origin, step):
     tet_idx = corner_idx[:, _TETS].reshape(-1, 4)                   # (T, 4) grid indices
     tin = inside[tet_idx]
     case = (tin * (1 << np.arange(4))).sum(1)
-    edge_keys, tri_edges, tri_dirs = [], [], []
+    tri_edges, tri_dirs = [], []
     for c, tris in _TABLE.items():
         if not tris:
             continue

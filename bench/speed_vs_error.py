@@ -364,7 +364,6 @@ def _targets(data, cfg):
                     bool(r and r["secs"] <= 1.5)))
     sps = {n: d["speedup"][0.01] for n, d in data["scenes"].items()}
     if sps:
-        worst = min(sps.items(), key=lambda kv: kv[1]["speedup"] if kv[1]["speedup"] == kv[1]["speedup"] else -1)
         txt = ", ".join(f"{n} {v['speedup']:.1f}×{'*' if v['extrapolated'] else ''}"
                         f"{' (invalid: reference not converged)' if data['scenes'][n]['bf']['ref_vs_bf'] > 0.01 else ''}"
                         for n, v in sps.items())
