@@ -304,14 +304,7 @@ def update_proxy(ob, force=False, resolution=None):
     return True
 
 
-def _cloud_of(ob):
-    if ob is None:
-        return None
-    if ex.is_cloud(ob):
-        return ob
-    if ex.is_perturbation(ob) and ob.parent is not None and ex.is_cloud(ob.parent):
-        return ob.parent
-    return None
+_cloud_of = ex.cloud_of
 
 
 @persistent

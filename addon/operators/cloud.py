@@ -59,14 +59,7 @@ def new_perturbation(context, cloud, center=(0.0, 0.0, 0.0), radii=(0.5, 0.5, 0.
 
 
 def _active_cloud(context):
-    ob = context.active_object
-    if ob is None:
-        return None
-    if ex.is_cloud(ob):
-        return ob
-    if ex.is_perturbation(ob) and ob.parent is not None and ex.is_cloud(ob.parent):
-        return ob.parent
-    return None
+    return ex.cloud_of(context.active_object)
 
 
 def _safe_proxy(op, ob):

@@ -65,6 +65,18 @@ def is_perturbation(ob):
     return fc is not None and fc.is_perturbation
 
 
+def cloud_of(ob):
+    """The cloud an object belongs to: itself if it is a cloud, its parent if it is one of a
+    cloud's perturbations, else None."""
+    if ob is None:
+        return None
+    if is_cloud(ob):
+        return ob
+    if is_perturbation(ob) and ob.parent is not None and is_cloud(ob.parent):
+        return ob.parent
+    return None
+
+
 def _roundtrip(ob):
     fc = ob.original.fclouds if hasattr(ob, "original") else ob.fclouds
     if not fc.roundtrip:

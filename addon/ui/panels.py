@@ -10,14 +10,7 @@ ENGINE_ID = "FUNCTIONAL_CLOUDS"
 
 def _cloud(context):
     ob = context.object if hasattr(context, "object") else None
-    ob = ob or context.active_object
-    if ob is None:
-        return None
-    if ex.is_cloud(ob):
-        return ob
-    if ex.is_perturbation(ob) and ob.parent is not None and ex.is_cloud(ob.parent):
-        return ob.parent
-    return None
+    return ex.cloud_of(ob or context.active_object)
 
 
 class FCLOUDS_UL_perturbations(bpy.types.UIList):
