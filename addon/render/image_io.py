@@ -32,28 +32,28 @@ def linear_to_srgb(x):
     return np.where(x <= 0.0031308, 12.92 * x, hi)
 
 
+def _real_finite(a, name):
+    """a as float32, or ValueError if it is not real and finite."""
+    if not np.issubdtype(a.dtype, np.number) or np.iscomplexobj(a):
+        raise ValueError(f"{name} must be real numbers, not {a.dtype}")
+    a = a.astype(np.float32)
+    if not np.all(np.isfinite(a)):
+        raise ValueError(f"{name} contains NaN or infinite values")
+    return a
+
+
 def _check_rgba(rgba):
     rgba = np.asarray(rgba)
     if rgba.ndim != 3 or rgba.shape[2] != 4 or rgba.shape[0] == 0 or rgba.shape[1] == 0:
         raise ValueError(f"rgba must have shape (H, W, 4), not {rgba.shape}")
-    if not np.issubdtype(rgba.dtype, np.number) or np.iscomplexobj(rgba):
-        raise ValueError(f"rgba must be real numbers, not {rgba.dtype}")
-    rgba = rgba.astype(np.float32)
-    if not np.all(np.isfinite(rgba)):
-        raise ValueError("rgba contains NaN or infinite values")
-    return rgba
+    return _real_finite(rgba, "rgba")
 
 
 def _check_depth(depth, shape):
     depth = np.asarray(depth)
     if depth.shape != tuple(shape):
         raise ValueError(f"depth must have shape {tuple(shape)}, not {depth.shape}")
-    if not np.issubdtype(depth.dtype, np.number) or np.iscomplexobj(depth):
-        raise ValueError(f"depth must be real numbers, not {depth.dtype}")
-    depth = depth.astype(np.float32)
-    if not np.all(np.isfinite(depth)):
-        raise ValueError("depth contains NaN or infinite values")
-    return depth
+    return _real_finite(depth, "depth")
 
 
 def _target_mode(path):

@@ -493,15 +493,20 @@ _PRIM_KEYS = {
 }
 
 
-def _primitive(c, v, path):
-    """Returns (normalized primitive or _BAD, bounded: bool|None)."""
+def _kind(c, v, path, what, kinds):
+    """The "type" of an object that must have one of kinds, or _BAD after reporting."""
     if not isinstance(v, Mapping):
-        c.add(path, f"expected an object with a \"type\", got {_describe(v)}")
-        return _BAD, None
+        c.add(path, f"expected {what}, got {_describe(v)}")
+        return _BAD
     if "type" not in v:
         c.add(_join(path, "type"), "required key is missing")
-        return _BAD, None
-    t = c.choice(v["type"], _join(path, "type"), PRIMITIVE_TYPES)
+        return _BAD
+    return c.choice(v["type"], _join(path, "type"), kinds)
+
+
+def _primitive(c, v, path):
+    """Returns (normalized primitive or _BAD, bounded: bool|None)."""
+    t = _kind(c, v, path, 'an object with a "type"', PRIMITIVE_TYPES)
     if t is _BAD:
         return _BAD, None
     allowed, required = _PRIM_KEYS[t]
@@ -586,13 +591,7 @@ def _bounds(c, v, path):
 def _texture(c, v, path):
     if v is None:
         return None
-    if not isinstance(v, Mapping):
-        c.add(path, f"expected a texture object or null, got {_describe(v)}")
-        return _BAD
-    if "type" not in v:
-        c.add(_join(path, "type"), "required key is missing")
-        return _BAD
-    t = c.choice(v["type"], _join(path, "type"), ("noise", "grid"))
+    t = _kind(c, v, path, "a texture object or null", ("noise", "grid"))
     if t is _BAD:
         return _BAD
     g = lambda k, d: c.get(v, k, d)  # noqa: E731
@@ -672,13 +671,7 @@ _SURFACE_KEYS = {"type", "color", "shading", "ambient", "diffuse", "specular", "
 
 
 def _material(c, v, path):
-    if not isinstance(v, Mapping):
-        c.add(path, f"expected a material object, got {_describe(v)}")
-        return _BAD
-    if "type" not in v:
-        c.add(_join(path, "type"), "required key is missing")
-        return _BAD
-    t = c.choice(v["type"], _join(path, "type"), ("volume", "surface"))
+    t = _kind(c, v, path, "a material object", ("volume", "surface"))
     if t is _BAD:
         return _BAD
     g = lambda k, d: c.get(v, k, d)  # noqa: E731
@@ -759,13 +752,7 @@ def _object(c, v, path, i):
 
 
 def _light(c, v, path):
-    if not isinstance(v, Mapping):
-        c.add(path, f"expected a light object, got {_describe(v)}")
-        return _BAD
-    if "type" not in v:
-        c.add(_join(path, "type"), "required key is missing")
-        return _BAD
-    t = c.choice(v["type"], _join(path, "type"), ("ambient", "sun", "point"))
+    t = _kind(c, v, path, "a light object", ("ambient", "sun", "point"))
     if t is _BAD:
         return _BAD
     g = lambda k, d: c.get(v, k, d)  # noqa: E731
