@@ -116,6 +116,59 @@ def test_soft_sun_blurs_but_keeps_energy():
     assert soft.inscatter(out, np.array([[1.0, 0, 0]]))[0, 0] == pytest.approx(1 / (4 * math.pi))
 
 
+def _dense_sphere_case(sigma, light, tol, n=3000, seed=3):
+    """A homogeneous hard-edged unit sphere of extinction sigma lit by `light`; points within the
+    first optical depths under its lit surface (where the light enters, cos > 0.3 to it).
+    Returns (grid T, exact T = exp(-sigma x chord from the point to the sphere toward the light))."""
+    dens = lambda p: np.where((p ** 2).sum(1) <= 1.0, sigma, 0.0)   # noqa: E731
+    b = (-np.ones(3), np.ones(3))
+    rig = LightRig([light], dens, b, {"tolerance": tol})
+    if light["type"] == "sun":
+        d = np.asarray(light["direction"], float)
+        d /= np.linalg.norm(d)
+        towards = lambda p: np.broadcast_to(-d, p.shape)            # noqa: E731
+    else:
+        L = np.asarray(light["position"], float)
+        towards = lambda p: (L - p) / np.linalg.norm(L - p, axis=1, keepdims=True)  # noqa: E731
+    rng = np.random.default_rng(seed)
+    nrm = rng.normal(size=(4 * n, 3))
+    nrm /= np.linalg.norm(nrm, axis=1, keepdims=True)
+    nrm = nrm[np.einsum("ij,ij->i", nrm, towards(nrm)) > 0.3][:n]
+    p = nrm * (1.0 - np.minimum(rng.exponential(1.5 / sigma, len(nrm)), 0.5))[:, None]
+    u = towards(p)
+    pu = np.einsum("ij,ij->i", p, u)
+    chord = -pu + np.sqrt(pu ** 2 - (p ** 2).sum(1) + 1.0)
+    return rig.transmittance_to_lights(p)[0], np.exp(-sigma * chord)
+
+
+DENSE_LIGHTS = [{"type": "sun", "direction": [0.3, -0.4, -0.8], "irradiance": 1.0},
+                {"type": "point", "position": [2.0, 1.5, 3.0], "power": 100.0}]
+
+
+@pytest.mark.parametrize("light", DENSE_LIGHTS, ids=["sun", "point"])
+@pytest.mark.parametrize("sigma", [20.0, 200.0])
+def test_light_grid_where_the_light_enters_a_dense_medium(light, sigma):
+    """Under a dense medium's lit surface the optical depth toward the light rises by sigma h
+    within one grid cell (6 for sigma 200 at this tolerance): trilinear interpolation errs by up
+    to half of that (T off by 0.3 and more; 2.8 % RMS for sigma 200 before the entry tables).
+    With the tables T must hold to the light tolerance: RMS <= 0.005, max <= 0.05."""
+    T, Te = _dense_sphere_case(sigma, light, 0.01)
+    err = np.abs(T - Te)
+    assert 0.2 < Te.mean() < 0.5             # the points do sample the lit layer
+    assert np.sqrt(np.mean(err ** 2)) <= 0.005 and err.max() <= 0.05
+
+
+def test_light_grid_at_a_very_dense_boundary_converges():
+    """sigma 2000: what is left is the curvature of the entry surface between columns (third
+    order in the spacing); it must fall as the tolerance does and stay within 1 % RMS."""
+    light = DENSE_LIGHTS[0]
+    rms = []
+    for tol in (0.01, 0.003):
+        T, Te = _dense_sphere_case(2000.0, light, tol)
+        rms.append(float(np.sqrt(np.mean((T - Te) ** 2))))
+    assert rms[1] <= 0.5 * rms[0] and rms[1] <= 0.01
+
+
 # ------------------------------------------------------------------- point lights
 def test_point_light_inverse_square():
     P = 1000.0

@@ -343,6 +343,37 @@ def test_sunlit_slab_single_scattering_closed_form(sun_zenith_deg, jitter):
     assert np.abs(rel).max() <= bound
 
 
+@pytest.mark.parametrize("sigma", [20.0, 200.0, 2000.0])
+def test_dense_sunlit_slab_within_the_tolerance(sigma):
+    """The slab's closed form at densities where the sun's optical depth changes by several
+    units within a light-grid cell and within a camera step (the light entering at the top face,
+    the camera seeing only the first 1/sigma of it): every pixel must be within the render
+    tolerance (0.01) of it.  Before the light grid's entry tables and the along-step decay of the
+    source, sigma 200 rendered 73 % too dark on average."""
+    alpha = math.radians(20.0)
+    vdir = np.array([0.0, math.sin(alpha), -math.cos(alpha)])
+    cam = {"type": "orthographic", "ortho_height": 3.0, "width": 32, "height": 24,
+           "matrix_world": look_at(tuple(-6 * vdir), (0, 0, 0)), "near": 0.0, "far": 100.0}
+    slab = {"primitive": {"type": "plane", "normal": [0, 0, 1], "offset": SLAB_H / 2},
+            "bounds": {"min": [-2, -2, -SLAB_H / 2], "max": [2, 2, SLAB_H]},
+            "material": {"type": "volume", "density": sigma, "albedo": [SLAB_ALBEDO] * 3,
+                         "phase_g": SLAB_G}}
+    ts = math.radians(55.0)
+    sun = np.array([0.8 * math.sin(ts), 0.6 * math.sin(ts), -math.cos(ts)])
+    scene = validate(make(cam, [slab], [{"type": "sun", "direction": sun.tolist(),
+                                         "irradiance": SLAB_E}], render={"tolerance": 0.01}))
+    res = render_scene(scene)
+    o, d, _ = pixel_rays(scene["camera"])
+    mu_v, mu_s = -d[:, 2], math.cos(ts)
+    top = o + ((SLAB_H / 2 - o[:, 2]) / d[:, 2])[:, None] * d
+    ok = np.all(np.abs(top[:, :2]) < 1.9, axis=1)
+    k = sigma * (1 / mu_s + 1 / mu_v)
+    want = SLAB_ALBEDO * sigma * hg(-(d @ sun), SLAB_G) * SLAB_E / mu_v * (-np.expm1(-k * SLAB_H)) / k
+    rel = rgb_of(res)[ok] / want[ok, None] - 1
+    assert ok.sum() > 300
+    assert np.abs(rel).max() <= 0.01
+
+
 # -------------------------------------------------------------------------------------------------
 # 5. point light
 

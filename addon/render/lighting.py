@@ -38,6 +38,14 @@ __all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
 
 MAX_G = 0.999               # |g| is clamped to this (|g| = 1 is a Dirac)
 _BATCH = 1 << 18            # density evaluations per call while building grids
+# entry tables (dense media, see _Grid._fine_lookup): a column whose optical depth rises by more
+# than fine_dtau across one cell (entry_threshold(tolerance)) gets a table from where it enters
+_FINE_M = 24                # intervals of a table
+_FINE_SAT = 16.0            # a table may end once this optical depth is reached (T ~ 1e-7)
+_FINE_CELLS = 4.0           # a table spans at most this many cells
+_FINE_SCAN = 12             # scan points over the 3 cells searched for the entry
+_FINE_BISECT = 20           # bisection steps on the entry (3 cells / 12 / 2^20)
+_FINE_SPREAD = 6.0          # entries of the 4 columns further apart than this (cells): not one surface
 _DISK7 = None
 
 
@@ -99,19 +107,35 @@ def _disk_rule(half_angle):
     return pts
 
 
+def entry_threshold(tol):
+    """The rise of optical depth across one light-grid cell above which a column gets an entry
+    table, from the light tolerance (the renderer passes 10 x render.tolerance): trilinear
+    interpolation errs by up to half of it next to a boundary the light enters through.  0.5 at
+    light tolerance 0.1, scaling with its square root, within [0.1, 2]."""
+    return float(np.clip(0.5 * math.sqrt(max(tol, 0.0) / 0.1), 0.1, 2.0))
+
+
 def grid_spacing(bounds, quality):
     """(across, along) light-grid spacing in world units from the quality settings.
 
     across = 0.02 * L * sqrt(tol / 0.01) with L the half of the smallest box extent (the measured
     prototype figure: 0.02 object units kept a 2 x 1.5 x 1 cumulus under 1 % error), never finer
     than half the pixel footprint, then coarsened until the grid has at most ``light_grid_nodes``
-    nodes; along = 1.5 x across (each cell is integrated with 2 sub-steps along the light)."""
+    nodes; along = 1.5 x across (each cell is integrated with 2 sub-steps along the light).
+    ``shadow_feature`` (world units, optional): the finest feature of a medium that is optically
+    thick at its own scale (a dense medium's texture cells); the spacing resolves it."""
     q = quality or {}
     lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
     ext = np.maximum(hi - lo, 1e-9)
     tol = float(q.get("light_tolerance", q.get("tolerance", 0.01)))
     tol = min(max(tol, 1e-3), 0.25)
     h = 0.02 * (0.5 * float(ext.min())) * math.sqrt(tol / 0.01)
+    feat = q.get("shadow_feature")
+    if feat:
+        # a medium optically thick at the scale of its texture casts shadows that sharp: the
+        # grid resolves them (0.85 of the feature at light tolerance 0.1; measured on the
+        # benchmark's storm cloud, docs/lighting.md)
+        h = min(h, 0.85 * float(feat) * math.sqrt(tol / 0.1))
     fp = q.get("pixel_footprint")
     if fp:
         h = max(h, 0.5 * float(fp))
@@ -142,6 +166,8 @@ class _Grid:
             self._quads = np.stack([t, tk, tj, tjk], axis=-1).reshape(-1, 4)
         return self._quads
 
+    fine = None
+
     def _lookup(self, fi, fj, fk):
         nu, nv, nw = self.tau.shape
         q = self._quad_table()
@@ -160,9 +186,193 @@ class _Grid:
             hi = c[:, 2] + tz * (c[:, 3] - c[:, 2])
             v = wx * (lo + ty * (hi - lo))
             out = v if out is None else out + v
-        return out.astype(np.float64)
+        out = out.astype(np.float64)
+        if self.fine is not None:
+            self._fine_lookup(i0, j0, tx, ty, fk, out)
+        return out
 
-    def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2):
+    # entry tables ----------------------------------------------------------------------------
+    def _coarse(self, col, x):
+        """tau of columns col (flat index) at fractional node positions x, linear, clamped."""
+        nw = self.shape[2]
+        tf = self.tau.reshape(-1, nw)
+        x = np.clip(x, 0.0, nw - 1.0001)
+        k = x.astype(np.int64)
+        f = x - k
+        a = tf[col, k]
+        return a + f * (tf[col, k + 1] - a)
+
+    def _fine_lookup(self, i0, j0, tx, ty, fk, out):
+        """Replace the trilinear value where a lookup's four columns hold entry tables.
+
+        Trilinear interpolation of tau across a boundary the light enters a dense medium through
+        is wrong by up to half a cell's optical depth (tau rises by sigma h within one cell).  A
+        column's table gives tau at depths d below its own entry point e_c; at a point the entry
+        is interpolated between the four columns (e = sum w_c e_c: the entry surface, linear
+        between columns) and each column is read at the same depth below its own entry,
+        tau = sum_c w_c tau_c(e_c + (fk - e)).  Exact for a plane boundary into a homogeneous
+        medium; columns without a table are read as before, and where the four entries are too
+        far apart to be one surface the trilinear value stays."""
+        F = self.fine
+        nu, nv, nw = self.shape
+        cell = i0.astype(np.int64) * nv + j0
+        S = np.nonzero(F["quad"][cell])[0]
+        if len(S) == 0:
+            return
+        c0 = cell[S]
+        txs = tx[S].astype(np.float64)
+        tys = ty[S].astype(np.float64)
+        fks = fk[S].astype(np.float64)
+        corners = ((c0, (1 - txs) * (1 - tys)), (c0 + 1, (1 - txs) * tys),
+                   (c0 + nv, txs * (1 - tys)), (c0 + nv + 1, txs * tys))
+        idx = [F["index"][c] for c, _ in corners]
+        isf = [ix >= 0 for ix in idx]
+        ec = [np.where(m, F["e"][np.maximum(ix, 0)], 0.0) for ix, m in zip(idx, isf)]
+        wsum = np.maximum(sum(w * m for (_, w), m in zip(corners, isf)), 1e-30)
+        ebar = sum(w * m * e for (_, w), m, e in zip(corners, isf, ec)) / wsum
+        # the entry surface between columns: bilinear plus its second differences across
+        # (exact for a quadratic surface: linear interpolation errs by -x (1 - x) f''/2)
+        eii = sum(w * np.where(m, F["eii"][np.maximum(ix, 0)], 0.0)
+                  for (_, w), ix, m in zip(corners, idx, isf)) / wsum
+        ejj = sum(w * np.where(m, F["ejj"][np.maximum(ix, 0)], 0.0)
+                  for (_, w), ix, m in zip(corners, idx, isf)) / wsum
+        ebar = ebar - 0.5 * txs * (1 - txs) * eii - 0.5 * tys * (1 - tys) * ejj
+        emax = np.max([np.where(m, e, -np.inf) for m, e in zip(isf, ec)], axis=0)
+        emin = np.min([np.where(m, e, np.inf) for m, e in zip(isf, ec)], axis=0)
+        d = fks - ebar
+        total = np.zeros(len(S))
+        M = _FINE_M
+        for (c, w), ix, m, e in zip(corners, idx, isf, ec):
+            tau_c = self._coarse(c, fks)
+            fi = np.nonzero(m)[0]
+            if len(fi):
+                j = ix[fi]
+                dk = F["dk"][j]
+                x = d[fi] / dk
+                xm = np.clip(x, 0.0, M - 1e-9)
+                k = xm.astype(np.int64)
+                tab = F["table"]
+                a = tab[j, k]
+                inside = a + (xm - k) * (tab[j, k + 1] - a)
+                shifted = self._coarse(c[fi], e[fi] + d[fi])
+                v = np.where(x < 0, np.minimum(shifted, tab[j, 0]),
+                             np.where(x > M, shifted + F["offset"][j], inside))
+                tau_c[fi] = v
+            total += w * tau_c
+        # one surface, and no column with medium but without a table
+        ok = (emax - emin) <= _FINE_SPREAD
+        for (c, _), m in zip(corners, isf):
+            ok &= m | ~F["nonempty"][c]
+        out[S[ok]] = np.minimum(total[ok], 1e4)
+
+    def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau):
+        """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
+        the first point with density > 0 in the three cells up to the first steep cell's end (a
+        scan, then bisection), the table tau at _FINE_M + 1 depths from there (midpoint rule, two
+        samples per interval) over at most _FINE_CELLS cells, ending early where tau saturates."""
+        nu, nv, nw = self.shape
+        tf = self.tau.reshape(-1, nw)
+        dt = np.diff(tf, axis=1)
+        self.fine_evaluated = 0
+        if fine_dtau is None:
+            return
+        steep = dt > fine_dtau
+        steep_col = steep.any(axis=1)
+        if not steep_col.any():
+            return
+        # the steep columns and their neighbours that hold any medium: a lookup next to a steep
+        # column reads all four of its columns from tables (or from columns with nothing in them)
+        nonempty = tf[:, -1] > 0
+        sc2 = steep_col.reshape(nu, nv)
+        dil = sc2.copy()
+        dil[1:] |= sc2[:-1]
+        dil[:-1] |= sc2[1:]
+        dil2 = dil.copy()
+        dil2[:, 1:] |= dil[:, :-1]
+        dil2[:, :-1] |= dil[:, 1:]
+        fc = np.nonzero(dil2.reshape(-1) & nonempty)[0]
+        # first steep cell (nodes ks, ks + 1), or the first with any medium in the neighbours
+        ks = np.where(steep_col[fc], np.argmax(steep[fc], axis=1), np.argmax(dt[fc] > 0, axis=1))
+        klo = np.maximum(ks - 2, 0)
+        co, cd = col_o[fc], col_d[fc]
+        s_lo = t0 + klo * ht
+        s_hi = t0 + (ks + 1) * ht
+        cnt = 0
+
+        def sig(t, rows=None):
+            nonlocal cnt
+            o = co if rows is None else co[rows]
+            dd = cd if rows is None else cd[rows]
+            cnt += len(t)
+            return dens(o + t[:, None] * dd)
+
+        grid = s_lo[:, None] + (s_hi - s_lo)[:, None] * (np.arange(_FINE_SCAN + 1) / _FINE_SCAN)
+        pos = np.stack([sig(grid[:, m]) > 0 for m in range(_FINE_SCAN + 1)], axis=1)
+        found = pos.any(axis=1)
+        m1 = np.argmax(pos, axis=1)
+        b = grid[np.arange(len(fc)), m1]
+        a = grid[np.arange(len(fc)), np.maximum(m1 - 1, 0)]
+        need = np.nonzero(found & (m1 > 0))[0]
+        for _ in range(_FINE_BISECT):
+            if cancel is not None and cancel():
+                raise RenderCancelled()
+            mid = 0.5 * (a[need] + b[need])
+            inside = sig(mid, need) > 0
+            b[need] = np.where(inside, mid, b[need])
+            a[need] = np.where(inside, a[need], mid)
+        # a genuine entry: no medium at the start of the window (else the steep rise lies inside
+        # the medium and the shift model does not apply: such columns keep trilinear lookups)
+        keep = np.nonzero(found & (m1 > 0))[0]
+        fc, ks, klo, co, cd, e = fc[keep], ks[keep], klo[keep], co[keep], cd[keep], b[keep]
+        tau_pre = tf[fc, klo].astype(np.float64)
+        # window: to the node after tau saturates, at most _FINE_CELLS cells
+        sat = tf[fc] >= (tau_pre + _FINE_SAT)[:, None]
+        ksat = np.where(sat.any(axis=1), np.argmax(sat, axis=1), nw - 1)
+        D = np.clip(t0 + (ksat + 1) * ht - e, 0.25 * ht, _FINE_CELLS * ht)
+        dl = D / _FINE_M
+        ds = dl * np.linalg.norm(cd, axis=1) / 2
+        table = np.zeros((len(fc), _FINE_M + 1))
+        acc = tau_pre.copy()
+        table[:, 0] = acc
+        for m in range(_FINE_M):
+            for off in (0.25, 0.75):
+                acc += sig(e + (m + off) * dl) * ds
+            table[:, m + 1] = np.minimum(acc, 1e4)
+        ek = (e - t0) / ht
+        dk = dl / ht
+        index = np.full(nu * nv, -1, dtype=np.int64)
+        index[fc] = np.arange(len(fc))
+        offset = table[:, -1] - self._coarse(fc, ek + _FINE_M * dk)
+        # second differences of the entry across columns (0 where a neighbour has no table or
+        # the three entries are not one surface)
+        E = np.full(nu * nv, np.nan)
+        E[fc] = ek
+        E = E.reshape(nu, nv)
+        second = []
+        for ax in (0, 1):
+            d2 = np.full((nu, nv), np.nan)
+            if ax == 0:
+                d2[1:-1] = E[:-2] - 2 * E[1:-1] + E[2:]
+                spread = np.abs(E[:-2] - E[2:])
+                d2[1:-1][~(spread <= _FINE_SPREAD)] = np.nan
+            else:
+                d2[:, 1:-1] = E[:, :-2] - 2 * E[:, 1:-1] + E[:, 2:]
+                spread = np.abs(E[:, :-2] - E[:, 2:])
+                d2[:, 1:-1][~(spread <= _FINE_SPREAD)] = np.nan
+            d2 = d2.reshape(-1)[fc]
+            second.append(np.where(np.isfinite(d2), d2, 0.0))
+        # quad[i * nv + j]: one of the columns (i|i+1, j|j+1) is steep
+        has = sc2
+        quad = has.copy()
+        quad[:-1] |= has[1:]
+        quad[:, :-1] |= quad[:, 1:].copy()
+        self.fine = {"index": index, "nonempty": nonempty, "e": ek, "eii": second[0], "ejj": second[1], "dk": dk,
+                     "table": table.astype(np.float32),
+                     "offset": offset, "quad": quad.reshape(-1)}
+        self.fine_evaluated = cnt
+
+    def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,
+                    fine_dtau=None):
         """tau[i,j,k] = Int sigma along column (i,j) up to node k, the column being the line
         X = col_o + t col_d (t = t0 + k ht, col_o/col_d (nu*nv, 3)).  Composite midpoint rule with
         `substeps` samples per cell (a sharp edge inside a cell errs by <= sigma h / (2 substeps));
@@ -205,13 +415,22 @@ class _Grid:
             tau[cols, k] = np.minimum(a, 1e4)
         del acc
         self.tau = tau.reshape(nu, nv, nw)
-        self.evaluated = evaluated
+
+        def dens(pts):
+            sig = np.asarray(density(pts), dtype=np.float64)
+            if opaque is not None:
+                sig = np.where(np.asarray(opaque(pts), dtype=bool), 1e30, sig)
+            return sig
+
+        self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau)
+        self.evaluated = evaluated + self.fine_evaluated
 
 
 class DirectionalGrid(_Grid):
     """Sun-aligned optical-depth grid over a box, for light travelling along `direction`."""
 
-    def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6):
+    def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
+                 fine_dtau=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.u, self.v, self.w = _frame(direction)
         R = np.stack([self.u, self.v, self.w])               # world -> frame
@@ -234,7 +453,8 @@ class DirectionalGrid(_Grid):
         cv = cmin[1] + jj.reshape(-1) * h[1]
         col_o = cu[:, None] * self.u + cv[:, None] * self.v
         col_d = np.broadcast_to(self.w, col_o.shape)
-        self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel)
+        self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel,
+                         fine_dtau=fine_dtau)
 
     def ray_frame(self, origins, dirs):
         """Grid coordinates of ray origins and the grid-space step per unit t (float32).
@@ -259,7 +479,7 @@ class PerspectiveGrid(_Grid):
     """Optical depth from a point light on a frustum grid: X = L + d (w + a u + b v)."""
 
     def __init__(self, density, bounds, light, axis, arange, brange, drange, h_across, h_along,
-                 opaque=None, cancel=None, max_nodes=6e6):
+                 opaque=None, cancel=None, max_nodes=6e6, fine_dtau=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.L = np.asarray(light, dtype=np.float64)
         self.u, self.v, self.w = _frame(axis)
@@ -287,7 +507,8 @@ class PerspectiveGrid(_Grid):
         b = o[1] + jj.reshape(-1) * h[1]
         col_d = self.w + a[:, None] * self.u + b[:, None] * self.v
         col_o = np.broadcast_to(self.L, col_d.shape)
-        self._accumulate(density, opaque, col_o, col_d, o[2], h[2], (lo, hi), cancel)
+        self._accumulate(density, opaque, col_o, col_d, o[2], h[2], (lo, hi), cancel,
+                         fine_dtau=fine_dtau)
 
     def local(self, points):
         p = transform(np.asarray(points, dtype=np.float64) - self.L, self.R)
@@ -314,7 +535,8 @@ class PerspectiveGrid(_Grid):
 class _PointShadow:
     """Point-light optical depth: one frustum, or a cube map of six when the light is near/inside."""
 
-    def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6):
+    def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
+                 fine_dtau=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         L = np.asarray(light, dtype=np.float64)
         corners = _corners(lo, hi) - L
@@ -329,7 +551,8 @@ class _PointShadow:
                 if max(np.abs(a).max(), np.abs(b).max()) <= 1.5:
                     self.grids = [PerspectiveGrid(density, bounds, L, w, (a.min(), a.max()),
                                                   (b.min(), b.max()), (p[:, 2].min(), p[:, 2].max()),
-                                                  h_across, h_along, opaque, cancel, max_nodes)]
+                                                  h_across, h_along, opaque, cancel, max_nodes,
+                                                  fine_dtau)]
                     return
         # cube map: face (axis, sign); a, b in [-1, 1]
         self.faces = []
@@ -341,7 +564,7 @@ class _PointShadow:
                 axis = np.zeros(3)
                 axis[ax] = sign
                 g = PerspectiveGrid(density, bounds, L, axis, (-1.0, 1.0), (-1.0, 1.0), (0.0, dmax),
-                                    h_across, h_along, opaque, cancel, max_nodes / 3)
+                                    h_across, h_along, opaque, cancel, max_nodes / 3, fine_dtau)
                 self.faces.append((ax, sign, g))
         self.L = L
 
@@ -390,6 +613,7 @@ class LightRig:
         a, b, c = (float(ms.get(k, 0.5)) for k in ("a", "b", "c"))
         self.octaves = [(a ** k, b ** k, c ** k) for k in range(max(n_oct, 1))]
         self.max_nodes = float(q.get("light_grid_nodes", 6e6))
+        self.fine_dtau = entry_threshold(float(q.get("light_tolerance", q.get("tolerance", 0.01))))
         self.has_volume = bounds_world is not None and density is not None
         if self.has_volume:
             lo, hi = (np.asarray(x, dtype=np.float64) for x in bounds_world)
@@ -429,7 +653,7 @@ class LightRig:
                         dd = d * math.cos(r) + math.sin(r) * (math.cos(phi) * u + math.sin(phi) * v)
                         # a soft sun's grids share the node budget
                         g = DirectionalGrid(density, self.bounds, dd, self.h_across, self.h_along, opaque, cancel,
-                                            self.max_nodes / len(rule))
+                                            self.max_nodes / len(rule), self.fine_dtau)
                         e["grids"].append((wgt, g))
                         nodes += int(np.prod(g.shape))
                         evaluated += g.evaluated
@@ -441,7 +665,7 @@ class LightRig:
                      "radius": float(li.get("radius", 0.0)), "shadow": None}
                 if self.has_volume:
                     e["shadow"] = _PointShadow(density, self.bounds, e["pos"], self.h_across, self.h_along,
-                                               opaque, cancel, self.max_nodes)
+                                               opaque, cancel, self.max_nodes, self.fine_dtau)
                     nodes += e["shadow"].nodes
                     evaluated += e["shadow"].evaluated
                 self.entries.append(e)
@@ -449,7 +673,7 @@ class LightRig:
                 raise ValueError(f"unknown light type {t!r}")
         if np.any(self.ambient_occluded > 0):
             self._ao_grid = DirectionalGrid(density, self.bounds, (0.0, 0.0, -1.0), self.h_across,
-                                            self.h_along, opaque, cancel, self.max_nodes)
+                                            self.h_along, opaque, cancel, self.max_nodes, self.fine_dtau)
             nodes += int(np.prod(self._ao_grid.shape))
             evaluated += self._ao_grid.evaluated
         self.stats = {"light_grid_nodes": nodes, "light_grid_density_evaluations": evaluated,

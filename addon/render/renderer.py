@@ -86,9 +86,12 @@ class _Settings:
             else:
                 self.lit = True
         self.steps = [self.object_step(o) for o in cscene.objects]
-        # lit media: at most this optical depth per step (the midpoint rule on the light's decay
-        # errs by tau^2/12), applied per cell from the extinction the cell can hold
-        self.tau_step = 0.2 * math.sqrt(self.tol / 1e-3) if self.lit else None
+        # lit media: at most this optical depth per step, applied per cell from the extinction
+        # the cell can hold (the light's decay across a step is integrated as an exponential at
+        # the rate between neighbouring samples, _sample_object; what is left grows with the
+        # step's optical depth: 0.4 at tolerance 1e-3 kept the dense slab of
+        # tests/test_render_lighting.py within 0.5 % up to sigma 2000)
+        self.tau_step = 0.4 * math.sqrt(self.tol / 1e-3) if self.lit else None
 
     def object_step(self, obj):
         """World step along rays for one object, from the tolerance.
@@ -159,6 +162,22 @@ def _texture_smoothness(tex):
         except AttributeError:
             pass
     return cached
+
+
+def _shadow_feature(volumes):
+    """The finest texture cell (world units) of the volumes whose texture is optically thick at
+    that scale (sigma0 x largest texture factor x cell >= 1): their shadows are as sharp as the
+    texture, and the light grids must resolve it.  None if there is none."""
+    feat = None
+    for o in volumes:
+        if o.texture is None:
+            continue
+        cell = o.texture.cell_size * float(np.linalg.svd(o.M[:3, :3], compute_uv=False).min())
+        lo_t, hi_t = o.texture.value_range
+        tmax = (1.0 - lo_t) if o.inverse else hi_t
+        if o.sigma0 * tmax * cell >= 1.0:
+            feat = cell if feat is None else min(feat, cell)
+    return feat
 
 
 def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
@@ -232,6 +251,9 @@ class _Renderer:
             box = self.cscene.world_box(("volume",))
             q = {"tolerance": max(self.st.tol, 1e-3) * 10.0,
                  "multiple_scattering": self.st.multiple_scattering}
+            feat = _shadow_feature(self.volumes)
+            if feat is not None:
+                q["shadow_feature"] = feat
             dens = self.cscene.sigma_world if self.volumes else None
             lights = scene.get("lights", [])
             self.rig = LightRig(lights, dens, box, q,
@@ -703,6 +725,8 @@ class _Renderer:
         m, C = ts.shape
         f32 = np.float32
         s = np.ones((m, C), dtype=f32)
+        tl = ts                      # where the light and the texture are sampled
+        span_in = None               # the fraction of each step the medium spans (hard edges)
         part = np.nonzero(~full)[0]
         if len(part):
             pr = rows[part]
@@ -723,19 +747,31 @@ class _Renderer:
                 sub = rc.subset(rr)
                 dl = np.take(ctx["dlen"], rr)
                 frac = np.zeros(len(rr))
+                cen = np.zeros(len(rr))
                 for (ip, a0, a1, _sh, _us) in zscan.refine(
                         sub, obj, item, u0[item], u1[item], dl, float(np.max((u1 - u0) * dl)),
                         False, np.take(ctx["jit"], rr), self.stats):
                     frac += np.bincount(ip, weights=a1 - a0, minlength=len(rr))
+                    cen += np.bincount(ip, weights=(a1 - a0) * (a0 + a1), minlength=len(rr))
                 span = u1 - u0
+                # the light and the texture are sampled at the centre of the inside part of a
+                # partly inside step (at a boundary the light changes fastest)
+                cut = (frac > 0) & (frac < span)
+                if np.any(cut):
+                    tl = ts.copy()
+                    tp = tl[part].ravel()
+                    tp[cut] = 0.5 * cen[cut] / frac[cut] + np.repeat(tm[:, 0], C)[cut]
+                    tl[part] = tp.reshape(len(part), C)
                 frac = np.where(span > 0, frac / np.where(span > 0, span, 1.0), 0.0)
                 s[part] = np.clip(frac.reshape(len(part), C), 0.0, 1.0)
+                span_in = np.ones((m, C))
+                span_in[part] = s[part]
         if obj.bounds is not None:
             s *= (ts >= rc.clip0[rows, None]) & (ts <= rc.clip1[rows, None])
         tex = None
         if obj.texture is not None:
             po = (np.take(rc.o, rows, axis=0)[:, None, :]
-                  + ts[..., None] * np.take(rc.d, rows, axis=0)[:, None, :]).astype(f32)
+                  + tl[..., None] * np.take(rc.d, rows, axis=0)[:, None, :]).astype(f32)
             tex = obj.texture.sample(po.reshape(-1, 3)).reshape(m, C)
             s *= (f32(1.0) - tex) if obj.inverse else tex
         self.stats["samples"] += s.size
@@ -748,8 +784,30 @@ class _Renderer:
             li, lc = np.nonzero(sg > 0)
             S = np.zeros((m, C, 3), dtype=f32)
             S[li, lc] = self.rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
-                                                rows[li], ts[li, lc], *obj.phase,
+                                                rows[li], tl[li, lc], *obj.phase,
                                                 cache=ctx.setdefault("light_cache", {}))
+            L = bnd[:, 1:] - bnd[:, :-1]
+            tau = sg * L * np.take(ctx["dlen"], rows)[:, None]
+            # the light decays fast across the steps of a dense medium: the midpoint sample is
+            # corrected as if it decayed exponentially across the step, at the rate between
+            # neighbouring samples (or toward a second sample at the end of the step's medium
+            # where the step has no sampled neighbour).  Skipped where no step holds an optical
+            # depth whose midpoint error (tau^2 / 24 relative) could reach a tenth of the tolerance
+            if C > 1 and len(li) and float(tau.max()) ** 2 / 24.0 > 0.1 * st.tol:
+                Lin = L if span_in is None else L * span_in
+                q = S.sum(axis=2)
+                rate, cnt = zscan.decay_rates(tl, q)
+                li2, lc2 = np.nonzero((q > 0) & (cnt == 0) & (Lin > 0))
+                if len(li2):
+                    half = 0.5 * Lin[li2, lc2]
+                    S2 = self.rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
+                                                 rows[li2], tl[li2, lc2] + half, *obj.phase,
+                                                 cache=ctx["light_cache"])
+                    q2 = S2.sum(axis=1)
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        r2 = np.log(q[li2, lc2] / q2) / half
+                    rate[li2, lc2] = np.where(np.isfinite(r2), r2, 0.0)
+                S *= zscan.decay_factor(rate * Lin, tau)[..., None]
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
             ji = alb * (sg[..., None] * st.ambient.astype(f32))

@@ -32,6 +32,46 @@ def _phi1(tau):
     return out
 
 
+def _phi1_any(x):
+    """(1 - exp(-x)) / x for x of any sign, 1 at 0."""
+    out = np.ones_like(x)
+    m = np.abs(x) > 1e-9
+    out[m] = -np.expm1(-x[m]) / x[m]
+    return out
+
+
+def decay_rates(pos, q):
+    """Decay rate of ln q along rays from neighbouring samples: q (m, C) sampled at positions pos
+    (ray parameter) in order, q > 0 where sampled.  Mean of the forward and backward differences,
+    one-sided at the ends and next to unsampled steps; (rate, number of differences used)."""
+    m, C = q.shape
+    rate = np.zeros((m, C))
+    cnt = np.zeros((m, C))
+    if C < 2:
+        return rate, cnt
+    ok = q > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        lq = np.log(np.where(ok, q, 1.0))
+        fwd = (lq[:, :-1] - lq[:, 1:]) / (pos[:, 1:] - pos[:, :-1])
+    fok = ok[:, :-1] & ok[:, 1:] & np.isfinite(fwd)
+    fwd = np.where(fok, fwd, 0.0)
+    rate[:, :-1] += fwd
+    rate[:, 1:] += fwd
+    cnt[:, :-1] += fok
+    cnt[:, 1:] += fok
+    return np.where(cnt > 0, rate / np.maximum(cnt, 1.0), 0.0), cnt
+
+
+def decay_factor(beta, tau):
+    """For a source sampled at a step's midpoint that decays as exp(-beta (x - 1/2)) across it
+    (x in [0, 1]; beta clamped to |beta| <= 4): its exact integral against the step's
+    transmittance exp(-tau x), relative to the midpoint value's, exp(beta/2) phi1(tau + beta) /
+    phi1(tau)."""
+    beta = np.clip(beta, -4.0, 4.0)
+    tau = np.asarray(tau, dtype=np.float64)
+    return (np.exp(0.5 * beta) * _phi1_any(tau + beta) / _phi1(tau)).astype(np.float32)
+
+
 class RayCoefficients:
     """Polynomial coefficients of one object's quadrics along a batch of rays.
 
