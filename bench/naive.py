@@ -93,6 +93,10 @@ class Naive:
         self.atm = Atmosphere(scene.get("atmosphere"))
         self.bg = np.asarray(scene.get("background", [0, 0, 0]), float)
         self.evaluations = 0
+        # brute-force checks of dense media (bench/speed_vs_error.py): skip the shadow march of
+        # samples behind an optical depth of 25 from the eye (their weight is < 1.4e-11) and stop
+        # shadow marches past an optical depth of 25; the naive baseline keeps it off
+        self.cutoff = False
 
     # density ----------------------------------------------------------------------------------
     def sigma_parts(self, pw):
@@ -139,6 +143,20 @@ class Naive:
         hh = L / n
         tau = np.zeros(len(pw))
         nmax = int(n.max()) if len(n) else 0
+        if self.cutoff:
+            # blocks of steps; points whose optical depth passed 25 stop
+            live = np.arange(len(pw))
+            for k0 in range(0, nmax, 64):
+                live = live[(n[live] > k0) & (tau[live] < 25.0)]
+                if len(live) == 0:
+                    break
+                k = np.arange(k0, min(k0 + 64, nmax)) + 0.5
+                for a in range(0, len(live), max(1, POINTS_PER_CHUNK // 64)):
+                    ids = live[a:a + POINTS_PER_CHUNK // 64]
+                    r, c = np.nonzero(k[None, :] < n[ids, None])
+                    q = pw[ids[r]] - ((k[c] * hh[ids[r]])[:, None]) * sun_dir[None, :]
+                    np.add.at(tau, ids[r], self.sigma_total(q) * hh[ids[r]])
+            return tau
         per = max(1, POINTS_PER_CHUNK // max(nmax, 1))
         k = np.arange(nmax) + 0.5
         for a in range(0, len(pw), per):
@@ -211,6 +229,11 @@ class Naive:
         sig = sum(p[0] for p in parts)
         J = np.zeros((len(r), 3))
         lit = sig > 0
+        if self.cutoff:
+            sgm = np.zeros((m, kmax))
+            sgm[r, c] = sig * h[r]
+            before = (np.cumsum(sgm, axis=1) - sgm)[r, c]
+            lit &= before < 25.0
         li = np.nonzero(lit)[0]
         S_sun = []
         for sd, E in self.suns:

@@ -32,6 +32,10 @@ import plot_svg  # noqa: E402
 import scenes  # noqa: E402
 
 CACHE = HERE / "cache"
+# cached references and brute-force crops are keyed by the scene and by the renderer's source,
+# so a change to the renderer never reuses images it made before
+RENDERER = __import__("hashlib").sha1(b"".join(
+    p.read_bytes() for p in sorted((HERE.parent / "addon" / "render").glob("*.py")))).hexdigest()[:12]
 RESULTS = HERE / "results"
 
 # the full plan (tolerances down to 1e-4, reference 1e-5) does not fit ~25 min on 2 cores;
@@ -75,7 +79,7 @@ def timed_render(scene, runs, slow):
 
 def reference(name, builder, res, tol, max_step):
     sc = builder(*res, tolerance=tol, max_step=max_step)
-    key = scenes.scene_hash(sc)
+    key = scenes.scene_hash(sc, RENDERER)
     path = CACHE / f"ref_{name}_{res[0]}x{res[1]}_{key}.npy"
     if path.exists():
         return np.load(path), sc, None
@@ -109,16 +113,25 @@ def brute_check(name, sc, ref, cfg):
     size = cfg["crop"]
     crop = pick_crop(ref, size)
     h = cfg["bf_step"] * (2 if name.startswith("blobs") else 1)
-    key = scenes.scene_hash(sc, f"bf{crop}{h}")
+    # dense media: at most an optical depth of 0.2 per step
+    sig_max = max(o["material"]["density"] for o in sc["objects"] if o["material"]["type"] == "volume")
+    h = min(h, 0.2 / sig_max)
+    key = scenes.scene_hash(sc, f"bf{crop}{h}cut{RENDERER}")
     path = CACHE / f"bf_{name}_{key}.npz"
+
+    def brute(step):
+        nv = naive.Naive(sc, scenes.BASE_DIR)
+        nv.cutoff = True
+        return nv.render(step, step, crop=crop)
+
     if path.exists():
         z = np.load(path)
         fine, coarse, secs = z["fine"], z["coarse"], float(z["secs"])
     else:
         t = time.perf_counter()
-        fine = naive.Naive(sc, scenes.BASE_DIR).render(h, h, crop=crop)
+        fine = brute(h)
         secs = time.perf_counter() - t
-        coarse = naive.Naive(sc, scenes.BASE_DIR).render(2 * h, 2 * h, crop=crop)
+        coarse = brute(2 * h)
         np.savez(path, fine=fine, coarse=coarse, secs=secs)
     x0, y0, x1, y1 = crop
     rc = ref[y0:y1, x0:x1]
@@ -417,9 +430,11 @@ def write_report(data, a, cfg, suffix):
              "docs/scene-format.md). **Time** = wall time of `render_scene` (everything: compile, light grids, "
              f"subdivision, march), median of {cfg['runs']} runs (1 run when the first exceeds {cfg['slow']:g} s).\n")
     L.append(f"**Reference** = our renderer at tolerance {cfg['ref_tol']:g}, max_step {cfg['ref_max_step']}, "
-             f"at {W}x{H}, cached in bench/cache/ by scene hash. It is checked on a {cfg['crop']}×{cfg['crop']} crop "
-             "against the brute-force integrator of bench/naive.py (uniform steps h for camera rays *and* a per-sample "
-             "shadow march with the same h, no culling but the box, no early termination); `bf h vs 2h` is the "
+             f"at {W}x{H}, cached in bench/cache/ by scene and renderer-source hash. It is checked on a "
+             f"{cfg['crop']}×{cfg['crop']} crop against the brute-force integrator of bench/naive.py (uniform steps h "
+             "for camera rays *and* a per-sample shadow march with the same h, h at most an optical depth of 0.2 per "
+             "step, no culling but the box; samples behind an optical depth of 25 from the eye skip their shadow "
+             "march and shadow marches stop past 25, which changes the result by < 1e-10); `bf h vs 2h` is the "
              "brute force's own convergence (same metric on the crop).\n")
     L.append("## Scenes\n")
     L.append("| scene | what | reference s | crop | brute h | ref vs brute (crop) | brute h vs 2h | crop mean α |")
