@@ -29,7 +29,7 @@ from .subdivision import subdivide
 from . import zscan
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
-BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays")
+BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_samples", "pad_samples")
 RAYS_PER_BATCH = 16384
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
@@ -228,7 +228,7 @@ class _Renderer:
         self._local = threading.local()
         self._lock = threading.Lock()
         self._stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
-                           perturbations_pruned=0, leaves=0, terminated_rays=0, mode="")
+                           perturbations_pruned=0, leaves=0, terminated_rays=0, zero_samples=0, pad_samples=0, mode="")
         r = scene.get("render", {}) or {}
         self.threads = int(r.get("threads", 0) or 0) or min(4, os.cpu_count() or 1)
         self.atm = Atmosphere(scene.get("atmosphere"))
@@ -665,10 +665,23 @@ class _Renderer:
         e_tile, e_t0, e_t1 = lt[heads], t0[heads], t1[tails]
         e_mask, e_full = mask[heads], full[heads]
         steps = np.array([st.steps[o] for o in vids])
-        e_h = np.where(e_mask, steps[None, :], np.inf).min(axis=1)
+        e_hobj = np.where(e_mask, steps[None, :], np.inf).min(axis=1)
+        e_h = e_hobj
         if st.tau_step is not None and len(heads):
             e_sig = np.maximum.reduceat(sig.sum(axis=1), heads)
             e_h = np.minimum(e_h, st.tau_step / np.maximum(e_sig, 1e-300))
+        # where the cell's bound caps the step, each pass bounds the extinction over its own
+        # span of the ray instead (interval arithmetic on F along the ray): in the air and the
+        # thin fringe of a dense medium the steps stay long
+        capped = e_h < e_hobj
+        tmaxes = []
+        for oi in vids:
+            o = self.cscene.objects[oi]
+            if o.texture is None:
+                tmaxes.append(1.0)
+            else:
+                lo_t, hi_t = o.texture.value_range
+                tmaxes.append((1.0 - lo_t) if o.inverse else hi_t)
         ntiles = len(ctx["rstart"])
         tfirst = np.searchsorted(e_tile, np.arange(ntiles))
         tlast = np.searchsorted(e_tile, np.arange(ntiles), side="right")
@@ -698,7 +711,25 @@ class _Renderer:
             # steps grow as the ray's transmittance falls (what lies behind counts less):
             # x clip(T^-1/2, 1, 4)
             grow = np.clip(film.T[rows] ** -0.5, 1.0, 4.0) if self.adaptive_steps else 1.0
-            h_t = e_h[e] * grow / dlen[rows]
+            h_w = e_h[e] * grow
+            cb = np.nonzero(capped[e])[0]
+            if len(cb):
+                grow_c = grow[cb] if self.adaptive_steps else 1.0
+                H = e_hobj[e[cb]] * grow_c
+                span = np.minimum(b[cb], a[cb] + C * H / dlen[rows[cb]])
+                sig_span = np.zeros(len(cb))
+                for k, oi in enumerate(vids):
+                    sel = np.nonzero(e_mask[e[cb], k])[0]
+                    if len(sel) == 0:
+                        continue
+                    o, rc = self.cscene.objects[oi], coeffs[oi]
+                    rr = rows[cb[sel]]
+                    tm = rc.tm[rr]
+                    Flo, _ = rc.bounds(rr, a[cb[sel]] - tm, span[sel] - tm)
+                    s_hi = (Flo <= 0).astype(float) if o.edge <= 0 else np.clip(-Flo / o.edge, 0.0, 1.0)
+                    sig_span[sel] += o.sigma0 * tmaxes[k] * s_hi
+                h_w[cb] = np.minimum(H, st.tau_step / np.maximum(sig_span, 1e-300) * grow_c)
+            h_t = h_w / dlen[rows]
             # jitter against banding shifts the phase of each ray's step grid (its first step in
             # a cell is a fraction of a step); samples stay at step midpoints, so the
             # quadrature keeps its second order
@@ -775,7 +806,11 @@ class _Renderer:
             tex = obj.texture.sample(po.reshape(-1, 3)).reshape(m, C)
             s *= (f32(1.0) - tex) if obj.inverse else tex
         self.stats["samples"] += s.size
+        self.stats["zero_samples"] += int((s == 0).sum())
+        self.stats["pad_samples"] += int((bnd[:, 1:] <= bnd[:, :-1]).sum())
         sg = s * f32(obj.sigma0)
+        # zero-length steps (a ray's interval ended inside the pass) hold nothing: no light lookup
+        sg *= bnd[:, 1:] > bnd[:, :-1]
         if callable(obj.albedo):
             alb = obj.albedo(tex if tex is not None else np.ones((m, C))).astype(f32)
         else:
@@ -791,23 +826,27 @@ class _Renderer:
             # the light decays fast across the steps of a dense medium: the midpoint sample is
             # corrected as if it decayed exponentially across the step, at the rate between
             # neighbouring samples (or toward a second sample at the end of the step's medium
-            # where the step has no sampled neighbour).  Skipped where no step holds an optical
-            # depth whose midpoint error (tau^2 / 24 relative) could reach a tenth of the tolerance
-            if C > 1 and len(li) and float(tau.max()) ** 2 / 24.0 > 0.1 * st.tol:
-                Lin = L if span_in is None else L * span_in
-                q = S.sum(axis=2)
-                rate, cnt = zscan.decay_rates(tl, q)
+            # where the step has no sampled neighbour).  Only on rays where a step's midpoint
+            # error (tau^2 / 24 relative, times the ray's transmittance) could reach a quarter of
+            # the tolerance
+            need = np.nonzero((tau * tau).max(axis=1) * ctx["film"].T[rows] > 6.0 * st.tol)[0] \
+                if C > 1 and len(li) else []
+            if len(need):
+                tn = tl[need]
+                Lin = L[need] if span_in is None else L[need] * span_in[need]
+                q = S[need].sum(axis=2)
+                rate, cnt = zscan.decay_rates(tn, q)
                 li2, lc2 = np.nonzero((q > 0) & (cnt == 0) & (Lin > 0))
                 if len(li2):
                     half = 0.5 * Lin[li2, lc2]
                     S2 = self.rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
-                                                 rows[li2], tl[li2, lc2] + half, *obj.phase,
+                                                 rows[need[li2]], tn[li2, lc2] + half, *obj.phase,
                                                  cache=ctx["light_cache"])
                     q2 = S2.sum(axis=1)
                     with np.errstate(divide="ignore", invalid="ignore"):
                         r2 = np.log(q[li2, lc2] / q2) / half
                     rate[li2, lc2] = np.where(np.isfinite(r2), r2, 0.0)
-                S *= zscan.decay_factor(rate * Lin, tau)[..., None]
+                S[need] *= zscan.decay_factor(rate * Lin, tau[need])[..., None]
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
             ji = alb * (sg[..., None] * st.ambient.astype(f32))
