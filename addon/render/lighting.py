@@ -208,62 +208,88 @@ class _Grid:
         Trilinear interpolation of tau across a boundary the light enters a dense medium through
         is wrong by up to half a cell's optical depth (tau rises by sigma h within one cell).  A
         column's table gives tau at depths d below its own entry point e_c; at a point the entry
-        is interpolated between the four columns (e = sum w_c e_c: the entry surface, linear
-        between columns) and each column is read at the same depth below its own entry,
-        tau = sum_c w_c tau_c(e_c + (fk - e)).  Exact for a plane boundary into a homogeneous
-        medium; columns without a table are read as before, and where the four entries are too
-        far apart to be one surface the trilinear value stays."""
+        is interpolated between the four columns (e = sum w_c e_c: the entry surface, bilinear
+        plus second differences between columns) and each column is read at the same depth
+        below its own entry, tau = sum_c w_c tau_c(e_c + (fk - e)).  Exact for a plane boundary
+        into a homogeneous medium.  Only cells whose four columns have tables or no medium at
+        all (tau = 0 at any depth), with entries close enough to be one surface (decided when
+        the tables are built), are handled; elsewhere the trilinear value stays."""
         F = self.fine
         nu, nv, nw = self.shape
         cell = i0.astype(np.int64) * nv + j0
-        S = np.nonzero(F["quad"][cell])[0]
+        row = F["qrow"][cell]
+        S = np.nonzero(row >= 0)[0]
         if len(S) == 0:
             return
-        c0 = cell[S]
-        txs = tx[S].astype(np.float64)
-        tys = ty[S].astype(np.float64)
-        fks = fk[S].astype(np.float64)
-        corners = ((c0, (1 - txs) * (1 - tys)), (c0 + 1, (1 - txs) * tys),
-                   (c0 + nv, txs * (1 - tys)), (c0 + nv + 1, txs * tys))
-        idx = [F["index"][c] for c, _ in corners]
-        isf = [ix >= 0 for ix in idx]
-        ec = [np.where(m, F["e"][np.maximum(ix, 0)], 0.0) for ix, m in zip(idx, isf)]
-        wsum = np.maximum(sum(w * m for (_, w), m in zip(corners, isf)), 1e-30)
-        ebar = sum(w * m * e for (_, w), m, e in zip(corners, isf, ec)) / wsum
-        # the entry surface between columns: bilinear plus its second differences across
-        # (exact for a quadratic surface: linear interpolation errs by -x (1 - x) f''/2)
-        eii = sum(w * np.where(m, F["eii"][np.maximum(ix, 0)], 0.0)
-                  for (_, w), ix, m in zip(corners, idx, isf)) / wsum
-        ejj = sum(w * np.where(m, F["ejj"][np.maximum(ix, 0)], 0.0)
-                  for (_, w), ix, m in zip(corners, idx, isf)) / wsum
-        ebar = ebar - 0.5 * txs * (1 - txs) * eii - 0.5 * tys * (1 - tys) * ejj
-        emax = np.max([np.where(m, e, -np.inf) for m, e in zip(isf, ec)], axis=0)
-        emin = np.min([np.where(m, e, np.inf) for m, e in zip(isf, ec)], axis=0)
-        d = fks - ebar
-        total = np.zeros(len(S))
+        q = row[S]
+        f32 = np.float32
+        one = f32(1.0)
         M = _FINE_M
-        for (c, w), ix, m, e in zip(corners, idx, isf, ec):
-            tau_c = self._coarse(c, fks)
-            fi = np.nonzero(m)[0]
-            if len(fi):
-                j = ix[fi]
-                dk = F["dk"][j]
-                x = d[fi] / dk
-                xm = np.clip(x, 0.0, M - 1e-9)
-                k = xm.astype(np.int64)
-                tab = F["table"]
-                a = tab[j, k]
-                inside = a + (xm - k) * (tab[j, k + 1] - a)
-                shifted = self._coarse(c[fi], e[fi] + d[fi])
-                v = np.where(x < 0, np.minimum(shifted, tab[j, 0]),
-                             np.where(x > M, shifted + F["offset"][j], inside))
-                tau_c[fi] = v
-            total += w * tau_c
-        # one surface, and no column with medium but without a table
-        ok = (emax - emin) <= _FINE_SPREAD
-        for (c, _), m in zip(corners, isf):
-            ok &= m | ~F["nonempty"][c]
-        out[S[ok]] = np.minimum(total[ok], 1e4)
+        tab = F["table"]
+
+        def weights(ii):
+            tx_, ty_ = tx[S[ii]][:, None], ty[S[ii]][:, None]
+            return np.concatenate([(one - tx_) * (one - ty_), (one - tx_) * ty_, tx_ * (one - ty_),
+                                   tx_ * ty_], axis=1) * F["qmask"][q[ii]]
+
+        # the cell's bounds on the interpolated entry and on the deepest table end decide most
+        # points without interpolating the entry: before it, the columns hold at most what they
+        # hold at the entry (the trilinear value mixes in the node behind the boundary); beyond
+        # every table, the trilinear value with the tables' correction of the coarse quadrature
+        # across the entry cell
+        fks = fk[S]
+        lo, hi = F["qlo"][q], F["qhi"][q]
+        bi = np.nonzero(fks < lo)[0]
+        if len(bi):
+            pre = np.einsum("nc,nc->n", weights(bi), F["qpre"][q[bi]])
+            out[S[bi]] = np.minimum(out[S[bi]], pre)
+        ai = np.nonzero(fks > hi)[0]
+        if len(ai):
+            out[S[ai]] = out[S[ai]] + np.einsum("nc,nc->n", weights(ai), F["qoffset"][q[ai]])
+        ui = np.nonzero((fks >= lo) & (fks <= hi))[0]
+        if len(ui) == 0:
+            return
+        w = weights(ui)
+        S, q = S[ui], q[ui]
+        j = F["qtab"][q]                                     # (n, 4) table row of each corner
+        txs = tx[S][:, None]
+        tys = ty[S][:, None]
+        P = F["qpacked"][q]                                  # (n, 4, 4): e, eii, ejj, dk per corner
+        e = P[..., 0]
+        wsum = np.maximum(w.sum(axis=1), f32(1e-30))
+        cx = f32(0.5) * txs[:, 0] * (one - txs[:, 0])
+        cy = f32(0.5) * tys[:, 0] * (one - tys[:, 0])
+        ebar = (np.einsum("nc,nc->n", w, e) - cx * np.einsum("nc,nc->n", w, P[..., 1])
+                - cy * np.einsum("nc,nc->n", w, P[..., 2])) / wsum
+        d = fk[S] - ebar
+        dk = P[..., 3]
+        dmax = M * F["qdkmax"][q]
+        bi = np.nonzero(d < 0)[0]
+        if len(bi):
+            pre = np.einsum("nc,nc->n", w[bi], F["qpre"][q[bi]])
+            out[S[bi]] = np.minimum(out[S[bi]], pre)
+        ai = np.nonzero(d > dmax)[0]
+        if len(ai):
+            out[S[ai]] = out[S[ai]] + np.einsum("nc,nc->n", w[ai], F["qoffset"][q[ai]])
+        wi = np.nonzero((d >= 0) & (d <= dmax))[0]
+        if len(wi) == 0:
+            return
+        m = F["qmask"][q[wi]] > 0
+        S, w, j, e, d, cell = S[wi], w[wi], j[wi], e[wi], d[wi][:, None], cell[S][wi]
+        x = d / dk[wi]
+        xm = np.clip(x, f32(0.0), f32(M - 1e-3))
+        k = xm.astype(np.int32)
+        base = j * (M + 1) + k
+        t0 = np.take(tab, base)
+        tau = t0 + (xm - k) * (np.take(tab, base + 1) - t0)
+        # a corner whose table ends before this depth: the coarse column at the same depth below
+        # its entry, shifted to meet the table's end
+        r, c = np.nonzero(m & (x > M))
+        if len(r):
+            col = cell[r] + np.array([0, 1, nv, nv + 1])[c]
+            tau[r, c] = self._coarse(col, (e[r, c] + d[r, 0]).astype(np.float64)) + \
+                F["offset"][j[r, c]]
+        out[S] = np.minimum(np.einsum("nc,nc->n", w, tau), 1e4)
 
     def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
@@ -277,7 +303,11 @@ class _Grid:
         if fine_dtau is None:
             return
         steep = dt > fine_dtau
-        steep_col = steep.any(axis=1)
+        # steep where the light enters: the first steep cell is the first (or second) cell with
+        # any medium.  A steep rise deeper inside (a texture's peak) lies in continuous medium,
+        # where trilinear interpolation is second order
+        first = np.argmax(dt > 0, axis=1)
+        steep_col = steep.any(axis=1) & (np.argmax(steep, axis=1) <= first + 1)
         if not steep_col.any():
             return
         # the steep columns and their neighbours that hold any medium: a lookup next to a steep
@@ -366,9 +396,45 @@ class _Grid:
         quad = has.copy()
         quad[:-1] |= has[1:]
         quad[:, :-1] |= quad[:, 1:].copy()
-        self.fine = {"index": index, "nonempty": nonempty, "e": ek, "eii": second[0], "ejj": second[1], "dk": dk,
-                     "table": table.astype(np.float32),
-                     "offset": offset, "quad": quad.reshape(-1)}
+        quad[-1, :] = False
+        quad[:, -1] = False
+        # per such cell: the tables of its four corners (i|i+1, j|j+1), handled when every corner
+        # has a table or no medium and the entries are within _FINE_SPREAD cells of each other
+        qc = np.nonzero(quad.reshape(-1))[0]
+        corner = qc[:, None] + np.array([0, 1, nv, nv + 1])[None, :]
+        qidx = index[corner]
+        ok = np.all((qidx >= 0) | ~nonempty[corner], axis=1) & np.any(qidx >= 0, axis=1)
+        ee = np.where(qidx >= 0, ek[np.maximum(qidx, 0)], np.nan)
+        with np.errstate(invalid="ignore"):
+            spread = np.nanmax(np.where(qidx >= 0, ee, -np.inf), axis=1) - \
+                np.nanmin(np.where(qidx >= 0, ee, np.inf), axis=1)
+        ok &= spread <= _FINE_SPREAD
+        qrow = np.full(nu * nv, -1, dtype=np.int64)
+        qrow[qc[ok]] = np.arange(int(ok.sum()))
+        # per handled cell and corner: table row, mask, (e, eii, ejj, dk), offset (empty corners:
+        # mask 0, dk 1)
+        qi = qidx[ok]
+        qm = qi >= 0
+        qj = np.maximum(qi, 0)
+        packed = np.stack([ek, second[0], second[1], dk], axis=1)[qj]
+        packed[~qm] = (0.0, 0.0, 0.0, 1.0)
+        self.fine = {"table": table.astype(np.float32).reshape(-1), "offset": offset,
+                     "qrow": qrow, "qtab": qj, "qmask": qm.astype(np.float32),
+                     "qpacked": packed.astype(np.float32),
+                     "qoffset": np.where(qm, offset[qj], 0.0).astype(np.float32),
+                     "qdkmax": np.where(qm, dk[qj], 0.0).max(axis=1).astype(np.float32),
+                     "qpre": np.where(qm, table[qj, 0], 0.0).astype(np.float32)}
+        # bounds of the interpolated entry over a cell (a convex combination of the corners'
+        # entries, minus at most 1/8 of their second differences along each axis) and of the
+        # deepest table end below it
+        ec = np.where(qm, packed[..., 0], np.nan)
+        curv = 0.125 * (np.abs(np.where(qm, packed[..., 1], 0.0)).max(axis=1)
+                        + np.abs(np.where(qm, packed[..., 2], 0.0)).max(axis=1))
+        with np.errstate(invalid="ignore"):
+            lo_e = np.nanmin(ec, axis=1) - curv
+            hi_e = np.nanmax(ec, axis=1) + curv
+        self.fine["qlo"] = (lo_e - 1e-3).astype(np.float32)
+        self.fine["qhi"] = (hi_e + _FINE_M * self.fine["qdkmax"] + 1e-3).astype(np.float32)
         self.fine_evaluated = cnt
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,
