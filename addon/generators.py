@@ -28,8 +28,8 @@ look of the texture do not depend on the size. Layout rules, by kind:
 * stratus: a wide, thin ellipsoid sheet with broad low undulations on top and a few carving
   (positive-amplitude) holes; clipped flat below.
 * cirrus: a thin base cancelled by a broad carving dent (the base alone has no density), with
-  long, narrow, separate wisps rotated about Z around one streak direction that carry all the
-  density; inverse texture (eroded, fibrous edges).
+  long, narrow, separate wisps rotated about Z around one streak direction (near local X) that
+  carry all the density; inverse texture stretched 6x along X (fibres along the streaks).
 * fog bank: a wide low dome sitting on the ground (base_z = 0 at the object origin), soft edge,
   low density; it also sets up a layered atmosphere near the ground.
 * smoke puff: a ball with bumps all around it (no flat base), grey albedo, finer noise.
@@ -74,7 +74,7 @@ def _material(**kw):
          "phase_g": 0.6, "phase_g2": -0.3, "phase_blend": 0.2,
          "texture_type": "NOISE", "texture_mode": "PROPORTIONAL",
          "noise_frequency": 1.0, "noise_octaves": 4, "noise_gain": 0.5,
-         "noise_lacunarity": 2.0, "noise_resolution": 64}
+         "noise_lacunarity": 2.0, "noise_stretch": [1.0, 1.0, 1.0], "noise_resolution": 64}
     m.update(kw)
     return m
 
@@ -267,7 +267,9 @@ def _cirrus(rng):
     # at all and only the wisps (amplitude -2.2 .. -3.2, well below -0.84) make cloud: separate
     # thin streaks, the base only tapering them at its rim.
     radii = np.array([1.8, 0.8, 0.15])
-    streak = rng.uniform(-0.4, 0.4)            # main direction of the wisps (about Z)
+    # main direction of the wisps (about Z): close to local X, along which the noise is stretched
+    # into fibres (rotate the object to turn the streaks)
+    streak = rng.uniform(-0.1, 0.1)
     along = np.array([math.cos(streak), math.sin(streak), 0.0])
     across = np.array([-math.sin(streak), math.cos(streak), 0.0])
     perts = [_pert("dent", (0.0, 0.0, 0.0), 2.0 * radii, 2.0)]
@@ -281,8 +283,8 @@ def _cirrus(rng):
         perts.append(_pert(f"wisp.{i:03d}", c, br, -rng.uniform(2.2, 3.2),
                            rotation_z=streak + rng.uniform(-0.12, 0.12)))
     mat = _material(density=12.0, edge=0.6, albedo=[0.97, 0.97, 1.0], texture_mode="INVERSE",
-                    noise_frequency=3.0, noise_octaves=4, noise_gain=0.6, phase_g=0.7,
-                    phase_g2=-0.2, phase_blend=0.1)
+                    noise_frequency=3.0, noise_octaves=5, noise_gain=0.6, phase_g=0.7,
+                    phase_g2=-0.2, phase_blend=0.1, noise_stretch=[6.0, 1.0, 1.0])
     return {"primitive": {"type": "ellipsoid", "radii": radii.tolist()},
             "bounds": _extent_bounds(radii, perts), "base_z": None,
             "perturbations": perts, "material": mat, "atmosphere": None}
@@ -427,6 +429,7 @@ def material_scene(m):
                "frequency": float(m["noise_frequency"]), "octaves": int(m["noise_octaves"]),
                "gain": float(m["noise_gain"]), "lacunarity": float(m["noise_lacunarity"]),
                "offset": [float(v) for v in m.get("noise_offset", (0.0, 0.0, 0.0))],
+               "stretch": [float(v) for v in m.get("noise_stretch", (1.0, 1.0, 1.0))],
                "resolution": int(m["noise_resolution"])}
     return {"type": "volume", "density": float(m["density"]), "edge": float(m["edge"]),
             "albedo": list(m["albedo"]), "emission": list(m["emission"]), "texture": tex,
@@ -452,9 +455,12 @@ def extent(spec):
     return np.asarray(b["min"], float), np.asarray(b["max"], float)
 
 
-def preview_scene(spec, width=64, height=36, sun_irradiance=3.0, elevation_deg=12.0):
-    """A complete scene (camera framing the cloud from the front, slightly above, a default
-    sun from the side and above, sky ambient) to look at or test one generated cloud."""
+def preview_scene(spec, width=64, height=36, sun_irradiance=3.0, elevation_deg=None):
+    """A complete scene (camera framing the cloud from the front, slightly above -- thin high
+    sheets, stratus and cirrus, from below as they are seen in the sky --, a default sun from
+    the side and above, sky ambient) to look at or test one generated cloud."""
+    if elevation_deg is None:
+        elevation_deg = -20.0 if spec.get("kind") in ("STRATUS", "CIRRUS") else 12.0
     lo, hi = extent(spec)
     centre = (lo + hi) / 2.0
     radius = float(np.linalg.norm(hi - lo)) / 2.0

@@ -22,7 +22,7 @@ SHIPPED = os.path.join(os.path.dirname(os.path.abspath(__file__)), "presets")
 LOOK_VALUES = [f"bpy.context.object.fclouds.{k}" for k in (
     "material_type", "density", "edge", "albedo", "emission", "phase_g", "phase_g2",
     "phase_blend", "texture_type", "texture_mode", "noise_frequency", "noise_octaves",
-    "noise_gain", "noise_lacunarity", "noise_resolution")]
+    "noise_gain", "noise_lacunarity", "noise_stretch", "noise_resolution")]
 QUALITY_VALUES = [f"bpy.context.scene.fclouds.{k}" for k in (
     "quality_preset", "tolerance", "samples_per_pixel", "transmittance_epsilon", "use_max_step", "max_step",
     "jitter", "leaf_tile")]

@@ -150,6 +150,10 @@ class FCLOUDS_PG_object(bpy.types.PropertyGroup):
                                       subtype="TRANSLATION",
                                       description="Offset of the noise in texture space "
                                                   "(animate it to make the cloud boil)")
+    noise_stretch: FloatVectorProperty(name="Stretch", size=3, default=(1.0, 1.0, 1.0),
+                                       min=0.01, soft_max=20.0, subtype="XYZ",
+                                       description="Noise features are this many times longer "
+                                                   "along each local axis (fibres, streaks)")
     noise_resolution: IntProperty(name="Resolution", default=64, min=8, soft_max=256, max=512,
                                   description="Size of the baked periodic noise grid (per side)")
     grid_file: StringProperty(name="Grid File", subtype="FILE_PATH", default="",

@@ -80,6 +80,12 @@ def test_cirrus_is_thin_inverse_and_fog_sets_layers():
     assert c["material"]["texture_mode"] == "INVERSE"
     assert c["primitive"]["radii"][2] < 0.1 * c["primitive"]["radii"][0]
     assert any(p["rotation_z"] for p in c["perturbations"])
+    # fibrous: the inverse noise is stretched along local X, and the wisps run along it
+    st = c["material"]["noise_stretch"]
+    assert st[0] >= 3 * max(st[1], st[2])
+    wisps = [p for p in c["perturbations"] if p["name"].startswith("wisp")]
+    assert abs(np.mean([p["rotation_z"] for p in wisps])) <= 0.25
+    assert g.material_scene(c["material"])["texture"]["stretch"] == st
     f = g.generate("FOG_BANK", seed=2, size=2.0)
     assert f["base_z"] == 0.0
     alts = [la["altitude"] for la in f["atmosphere"]["layers"]]

@@ -556,8 +556,10 @@ def test_noise_texture_defaults_and_rules():
     n = S.validate(tex({"type": "noise"}))
     assert n["objects"][0]["material"]["texture"] == {
         "type": "noise", "seed": 0, "frequency": 1.0, "octaves": 4, "gain": 0.5, "lacunarity": 2.0,
-        "offset": [0.0, 0.0, 0.0], "resolution": 64}
+        "offset": [0.0, 0.0, 0.0], "stretch": [1.0, 1.0, 1.0], "resolution": 64}
     p = "objects[0].material.texture"
+    assert_problem(tex({"type": "noise", "stretch": [1, 0, 1]}), p + ".stretch", "positive")
+    assert_problem(tex({"type": "noise", "stretch": [1, 1]}), p + ".stretch", "3 positive numbers")
     assert_problem(tex({"type": "noise", "octaves": 13}), p + ".octaves", "1..12")
     assert_problem(tex({"type": "noise", "octaves": 2.5}), p + ".octaves", "expected an integer")
     assert_problem(tex({"type": "noise", "resolution": 4}), p + ".resolution", "8..512")

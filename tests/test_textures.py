@@ -275,6 +275,24 @@ def test_noise_frequency_scales_tile():
     assert tex.cell_size == pytest.approx(4.0 / 2.0 / 32)
 
 
+def test_noise_stretch_lengthens_features_along_each_axis():
+    """stretch [sx, sy, sz]: the value at X is the unstretched noise's at (X + offset) / stretch,
+    so features are sx times longer along x; the finest cell (the step's feature size) is the
+    shortest axis's."""
+    pts = np.random.default_rng(15).uniform(-5, 5, (800, 3))
+    st, off = np.array([6.0, 1.0, 0.5]), np.array([0.4, -1.3, 2.2])
+    a = make_texture(noise_spec(stretch=st.tolist(), offset=off.tolist())).sample(pts)
+    b = make_texture(noise_spec()).sample((pts + off) / st)
+    np.testing.assert_allclose(a, b, atol=1e-6)
+    tex = make_texture(noise_spec(stretch=st.tolist(), frequency=2.0, resolution=32))
+    assert tex.cell_size == pytest.approx(4.0 / 2.0 / 32 * 0.5)
+    # fibres: along x the noise changes far more slowly than across
+    x = np.linspace(0, 3, 600)
+    along = make_texture(noise_spec(stretch=[6.0, 1.0, 1.0])).sample(np.stack([x, 0 * x + 0.3, 0 * x], 1))
+    across = make_texture(noise_spec(stretch=[6.0, 1.0, 1.0])).sample(np.stack([0 * x, x + 0.3, 0 * x], 1))
+    assert np.abs(np.diff(along)).mean() < 0.3 * np.abs(np.diff(across)).mean()
+
+
 def test_noise_not_constant_along_smooth_path():
     tex = make_texture(noise_spec(resolution=32))
     x = np.linspace(0, 4 / 0.8, 400)

@@ -596,7 +596,8 @@ def _texture(c, v, path):
         return _BAD
     g = lambda k, d: c.get(v, k, d)  # noqa: E731
     if t == "noise":
-        c.obj(v, path, {"type", "seed", "frequency", "octaves", "gain", "lacunarity", "offset", "resolution"})
+        c.obj(v, path, {"type", "seed", "frequency", "octaves", "gain", "lacunarity", "offset", "stretch",
+                        "resolution"})
         out = {
             "type": "noise",
             "seed": c.num(g("seed", 0), _join(path, "seed"), 0, integer=True, absurd=MAX_SEED),
@@ -605,6 +606,7 @@ def _texture(c, v, path):
             "gain": c.num(g("gain", 0.5), _join(path, "gain"), 0.0, 1.0),
             "lacunarity": c.num(g("lacunarity", 2.0), _join(path, "lacunarity"), 1.0, absurd=1e3),
             "offset": c.point(g("offset", [0.0, 0.0, 0.0]), _join(path, "offset")),
+            "stretch": c.radii(g("stretch", [1.0, 1.0, 1.0]), _join(path, "stretch"), 3),
             "resolution": c.num(g("resolution", 64), _join(path, "resolution"), 8, 512, integer=True),
         }
     else:

@@ -357,7 +357,10 @@ def _noise_texture(spec):
     grid = bake_noise(spec.get("seed", 0), spec.get("octaves", 4), spec.get("gain", 0.5),
                       spec.get("lacunarity", 2.0), n)
     offset = np.asarray(spec.get("offset", (0.0, 0.0, 0.0)), dtype=np.float64)
-    scale = n * freq / TILE_CELLS                 # grid cells per object unit
+    stretch = np.asarray(spec.get("stretch", (1.0, 1.0, 1.0)), dtype=np.float64)
+    # grid cells per object unit, per axis: the noise's features are `stretch` times longer
+    # along each object axis (fibres, streaks)
+    scale = n * freq / TILE_CELLS / stretch
     return Texture(grid, scale, offset * scale, "repeat", kind="noise")
 
 

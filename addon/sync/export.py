@@ -169,10 +169,11 @@ def _texture_dict(fc, label, problems, base_dir):
         d = {"type": "noise", "seed": int(fc.noise_seed), "frequency": float(fc.noise_frequency),
              "octaves": int(fc.noise_octaves), "gain": float(fc.noise_gain),
              "lacunarity": float(fc.noise_lacunarity), "offset": _vec(fc.noise_offset),
-             "resolution": int(fc.noise_resolution)}
-        problems.check(_finite([d["frequency"], d["gain"], d["lacunarity"]] + d["offset"]),
+             "stretch": _vec(fc.noise_stretch), "resolution": int(fc.noise_resolution)}
+        problems.check(_finite([d["frequency"], d["gain"], d["lacunarity"]] + d["offset"] + d["stretch"]),
                        f"{label}: a noise texture parameter is NaN/inf")
         problems.check(d["frequency"] > 0, f"{label}: fclouds.noise_frequency must be > 0")
+        problems.check(min(d["stretch"]) > 0, f"{label}: fclouds.noise_stretch must be > 0 on every axis")
         return d
     path = fc.grid_file
     if not problems.check(bool(path), f"{label}: fclouds.grid_file is empty (choose a .npy grid "

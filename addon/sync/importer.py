@@ -84,6 +84,7 @@ def apply_material(fc, mat, base_dir=None):
         fc.noise_gain = tex.get("gain", 0.5)
         fc.noise_lacunarity = tex.get("lacunarity", 2.0)
         fc.noise_offset = tex.get("offset", [0.0, 0.0, 0.0])
+        fc.noise_stretch = tex.get("stretch", [1.0, 1.0, 1.0])
         fc.noise_resolution = int(tex.get("resolution", 64))
     else:
         fc.texture_type = "GRID"

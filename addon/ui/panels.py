@@ -125,7 +125,7 @@ def draw_material(layout, ob):
     col.prop(fc, "texture_type")
     if fc.texture_type == "NOISE":
         for k in ("noise_seed", "noise_frequency", "noise_octaves", "noise_gain",
-                  "noise_lacunarity", "noise_offset", "noise_resolution"):
+                  "noise_lacunarity", "noise_offset", "noise_stretch", "noise_resolution"):
             col.prop(fc, k)
     elif fc.texture_type == "GRID":
         col.prop(fc, "grid_file")

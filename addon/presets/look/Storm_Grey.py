@@ -15,4 +15,5 @@ obj.fclouds.noise_frequency = 0.8
 obj.fclouds.noise_octaves = 6
 obj.fclouds.noise_gain = 0.55
 obj.fclouds.noise_lacunarity = 2.0
+obj.fclouds.noise_stretch = (1.0, 1.0, 1.0)
 obj.fclouds.noise_resolution = 64

@@ -15,4 +15,5 @@ obj.fclouds.noise_frequency = 1.5
 obj.fclouds.noise_octaves = 4
 obj.fclouds.noise_gain = 0.6
 obj.fclouds.noise_lacunarity = 2.0
+obj.fclouds.noise_stretch = (4.0, 1.0, 1.0)
 obj.fclouds.noise_resolution = 64
