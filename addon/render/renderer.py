@@ -86,6 +86,9 @@ class _Settings:
             else:
                 self.lit = True
         self.steps = [self.object_step(o) for o in cscene.objects]
+        # inside cells where an object is full (F <= -edge all over: no soft band) its step
+        # need not resolve the band
+        self.steps_full = [self.object_step(o, band=False) for o in cscene.objects]
         # lit media: at most this optical depth per step, applied per cell from the extinction
         # the cell can hold (the light's decay across a step is integrated as an exponential at
         # the rate between neighbouring samples, _sample_object; what is left grows with the
@@ -93,8 +96,9 @@ class _Settings:
         # tests/test_render_lighting.py within 0.5 % up to sigma 2000)
         self.tau_step = 0.4 * math.sqrt(self.tol / 1e-3) if self.lit else None
 
-    def object_step(self, obj):
-        """World step along rays for one object, from the tolerance.
+    def object_step(self, obj, band=True):
+        """World step along rays for one object, from the tolerance (band=False: where its soft
+        edge band is not, i.e. inside cells it fills).
 
         The step resolves the finest feature the object's density has: its texture grid cells
         (0.18 of a cell at tolerance 1e-3 on a full-contrast checkerboard, the hard-case suite's
@@ -112,7 +116,7 @@ class _Settings:
                        * _texture_smoothness(obj.texture))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
-        if obj.edge > 0:
+        if obj.edge > 0 and band:
             feat = min(feat, _soft_band(obj) * float(scale.min()))
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
@@ -249,7 +253,10 @@ class _Renderer:
             # (surfaces shadow clouds); surfaces are shaded with a grid of the volumes alone,
             # their shadows from opaque objects being traced exactly (_surface_visibility)
             box = self.cscene.world_box(("volume",))
+            # below tolerance 1e-3 (reference renders) the grids may grow past the default 6e6
+            # nodes, up to 4x at 1e-4 and below (about 0.5 GB for a sun grid with its tables)
             q = {"tolerance": max(self.st.tol, 1e-3) * 10.0,
+                 "light_grid_nodes": 6e6 * min(4.0, max(1.0, 1e-3 / max(self.st.tol, 1e-12)) ** 0.6),
                  "multiple_scattering": self.st.multiple_scattering}
             feat = _shadow_feature(self.volumes)
             if feat is not None:
@@ -665,7 +672,9 @@ class _Renderer:
         e_tile, e_t0, e_t1 = lt[heads], t0[heads], t1[tails]
         e_mask, e_full = mask[heads], full[heads]
         steps = np.array([st.steps[o] for o in vids])
-        e_hobj = np.where(e_mask, steps[None, :], np.inf).min(axis=1)
+        steps_full = np.array([st.steps_full[o] for o in vids])
+        e_hobj = np.where(e_mask, np.where(e_full, steps_full[None, :], steps[None, :]),
+                          np.inf).min(axis=1)
         e_h = e_hobj
         if st.tau_step is not None and len(heads):
             e_sig = np.maximum.reduceat(sig.sum(axis=1), heads)
@@ -712,6 +721,8 @@ class _Renderer:
             # x clip(T^-1/2, 1, 4)
             grow = np.clip(film.T[rows] ** -0.5, 1.0, 4.0) if self.adaptive_steps else 1.0
             h_w = e_h[e] * grow
+            # where the cell's extinction bound caps the step: F's bounds over the pass's span of
+            # the ray show how much extinction the span can hold
             cb = np.nonzero(capped[e])[0]
             if len(cb):
                 grow_c = grow[cb] if self.adaptive_steps else 1.0
