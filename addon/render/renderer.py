@@ -253,15 +253,15 @@ class _Renderer:
             # (surfaces shadow clouds); surfaces are shaded with a grid of the volumes alone,
             # their shadows from opaque objects being traced exactly (_surface_visibility)
             box = self.cscene.world_box(("volume",))
-            # below tolerance 0.01 the grids may grow past the default 6e6 nodes: 6e6 (0.01 /
-            # tol)^0.6, up to 6x (3.6e7 nodes, about 0.7 GB for a sun grid with its tables, at
-            # 5e-4 and below); dense media whose texture casts sharp shadows need them (storm)
             q = {"tolerance": max(self.st.tol, 1e-3) * 10.0,
-                 "light_grid_nodes": 6e6 * min(6.0, max(1.0, 0.01 / max(self.st.tol, 1e-12)) ** 0.6),
                  "multiple_scattering": self.st.multiple_scattering}
             feat = _shadow_feature(self.volumes)
             if feat is not None:
+                # a medium whose texture casts sharp shadows: the grids resolve the texture and,
+                # below tolerance 0.01, may grow past the default 6e6 nodes to do so: 6e6 (0.01 /
+                # tol)^0.6, up to 6x (3.6e7 nodes, about 0.7 GB for a sun grid with its tables)
                 q["shadow_feature"] = feat
+                q["light_grid_nodes"] = 6e6 * min(6.0, max(1.0, 0.01 / max(self.st.tol, 1e-12)) ** 0.6)
             dens = self.cscene.sigma_world if self.volumes else None
             lights = scene.get("lights", [])
             self.rig = LightRig(lights, dens, box, q,
