@@ -29,7 +29,7 @@ look of the texture do not depend on the size. Layout rules, by kind:
   (positive-amplitude) holes; clipped flat below.
 * cirrus: a thin base cancelled by a broad carving dent (the base alone has no density), with
   long, narrow, separate wisps rotated about Z around one streak direction (near local X) that
-  carry all the density; inverse texture stretched 6x along X (fibres along the streaks).
+  carry all the density; fine inverse noise stretched 8x along X (fibres along the streaks).
 * fog bank: a wide low dome sitting on the ground (base_z = 0 at the object origin), soft edge,
   low density; it also sets up a layered atmosphere near the ground.
 * smoke puff: a ball with bumps all around it (no flat base), grey albedo, finer noise.
@@ -282,9 +282,11 @@ def _cirrus(rng):
         br = (length, rng.uniform(0.08, 0.12), rng.uniform(0.09, 0.12))
         perts.append(_pert(f"wisp.{i:03d}", c, br, -rng.uniform(2.2, 3.2),
                            rotation_z=streak + rng.uniform(-0.12, 0.12)))
+    # fine noise across the wisps (features ~1/16 of the base size, well inside a wisp's width)
+    # stretched 8x along them: fibres
     mat = _material(density=12.0, edge=0.6, albedo=[0.97, 0.97, 1.0], texture_mode="INVERSE",
-                    noise_frequency=3.0, noise_octaves=5, noise_gain=0.6, phase_g=0.7,
-                    phase_g2=-0.2, phase_blend=0.1, noise_stretch=[6.0, 1.0, 1.0])
+                    noise_frequency=16.0, noise_octaves=4, noise_gain=0.6, noise_resolution=96,
+                    phase_g=0.7, phase_g2=-0.2, phase_blend=0.1, noise_stretch=[8.0, 1.0, 1.0])
     return {"primitive": {"type": "ellipsoid", "radii": radii.tolist()},
             "bounds": _extent_bounds(radii, perts), "base_z": None,
             "perturbations": perts, "material": mat, "atmosphere": None}
