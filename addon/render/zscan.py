@@ -33,43 +33,45 @@ def _phi1(tau):
 
 
 def _phi1_any(x):
-    """(1 - exp(-x)) / x for x of any sign, 1 at 0."""
-    out = np.ones_like(x)
-    m = np.abs(x) > 1e-9
-    out[m] = -np.expm1(-x[m]) / x[m]
-    return out
+    """(1 - exp(-x)) / x for x of any sign, 1 at 0 (dtype of x)."""
+    small = np.abs(x) < 1e-4
+    xs = np.where(small, 1.0, x).astype(x.dtype)
+    return np.where(small, 1.0 - 0.5 * x, -np.expm1(-xs) / xs).astype(x.dtype)
 
 
 def decay_rates(pos, q):
     """Decay rate of ln q along rays from neighbouring samples: q (m, C) sampled at positions pos
     (ray parameter) in order, q > 0 where sampled.  Mean of the forward and backward differences,
-    one-sided at the ends and next to unsampled steps; (rate, number of differences used)."""
+    one-sided at the ends and next to unsampled steps; (rate, number of differences used), float32."""
+    f32 = np.float32
     m, C = q.shape
-    rate = np.zeros((m, C))
-    cnt = np.zeros((m, C))
+    rate = np.zeros((m, C), dtype=f32)
+    cnt = np.zeros((m, C), dtype=f32)
     if C < 2:
         return rate, cnt
     ok = q > 0
+    pos = pos.astype(f32)
     with np.errstate(divide="ignore", invalid="ignore"):
-        lq = np.log(np.where(ok, q, 1.0))
+        lq = np.log(np.where(ok, q, f32(1.0)).astype(f32))
         fwd = (lq[:, :-1] - lq[:, 1:]) / (pos[:, 1:] - pos[:, :-1])
     fok = ok[:, :-1] & ok[:, 1:] & np.isfinite(fwd)
-    fwd = np.where(fok, fwd, 0.0)
+    fwd = np.where(fok, fwd, f32(0.0))
     rate[:, :-1] += fwd
     rate[:, 1:] += fwd
     cnt[:, :-1] += fok
     cnt[:, 1:] += fok
-    return np.where(cnt > 0, rate / np.maximum(cnt, 1.0), 0.0), cnt
+    return rate / np.maximum(cnt, f32(1.0)), cnt
 
 
 def decay_factor(beta, tau):
     """For a source sampled at a step's midpoint that decays as exp(-beta (x - 1/2)) across it
     (x in [0, 1]; beta clamped to |beta| <= 4): its exact integral against the step's
     transmittance exp(-tau x), relative to the midpoint value's, exp(beta/2) phi1(tau + beta) /
-    phi1(tau)."""
-    beta = np.clip(beta, -4.0, 4.0)
-    tau = np.asarray(tau, dtype=np.float64)
-    return (np.exp(0.5 * beta) * _phi1_any(tau + beta) / _phi1(tau)).astype(np.float32)
+    phi1(tau) (float32)."""
+    f32 = np.float32
+    beta = np.clip(np.asarray(beta, dtype=f32), f32(-4.0), f32(4.0))
+    tau = np.asarray(tau, dtype=f32)
+    return np.exp(f32(0.5) * beta) * _phi1_any(tau + beta) / _phi1_any(tau)
 
 
 class RayCoefficients:
