@@ -178,7 +178,8 @@ class _Grid:
         j0 = fj.astype(np.int32)
         k0 = fk.astype(np.int32)
         tx, ty, tz = fi - i0, fj - j0, fk - k0
-        base = (i0.astype(np.int64) * nv + j0) * nw + k0
+        idx = np.int64 if nu * nv * nw >= 2 ** 31 else np.int32
+        base = (i0.astype(idx) * nv + j0) * nw + k0
         out = None
         for di, wx in ((0, 1 - tx), (1, tx)):
             c = np.take(q, base + di * nv * nw, axis=0)
@@ -186,14 +187,13 @@ class _Grid:
             hi = c[:, 2] + tz * (c[:, 3] - c[:, 2])
             v = wx * (lo + ty * (hi - lo))
             out = v if out is None else out + v
-        out = out.astype(np.float64)
         if self.fine is not None:
             self._fine_lookup(i0, j0, tx, ty, fk, out)
         return out
 
     # entry tables ----------------------------------------------------------------------------
     def _coarse(self, col, x):
-        """tau of columns col (flat index) at fractional node positions x, linear, clamped."""
+        """tau of columns col (flat index) at fractional node positions x, linear, clamped (float32)."""
         nw = self.shape[2]
         tf = self.tau.reshape(-1, nw)
         x = np.clip(x, 0.0, nw - 1.0001)
@@ -538,7 +538,7 @@ class DirectionalGrid(_Grid):
             self._to_grid = (self.R.T / self.h, self.origin / self.h)
         M, off = self._to_grid
         f = (transform(np.asarray(points, dtype=np.float64), M.T) - off).astype(np.float32)
-        return self._lookup(f[:, 0], f[:, 1], f[:, 2])
+        return self._lookup(f[:, 0], f[:, 1], f[:, 2]).astype(np.float64)
 
 
 class PerspectiveGrid(_Grid):
@@ -590,7 +590,7 @@ class PerspectiveGrid(_Grid):
         fi = (a - self.origin[0]) / self.h[0]
         fj = (b - self.origin[1]) / self.h[1]
         fk = (d - self.origin[2]) / self.h[2]
-        out = self._lookup(fi, fj, fk)
+        out = self._lookup(fi, fj, fk).astype(np.float64)
         # outside the frustum's (a, b) range no volume lies between the point and the light
         nu, nv, _ = self.shape
         outside = (fi < 0) | (fi > nu - 1) | (fj < 0) | (fj > nv - 1) | ~ok
@@ -851,7 +851,7 @@ class LightRig:
                 acc = np.zeros(m, dtype=np.float32)
                 for ka, kb, kc in self.octaves:
                     ph = np.take(phase(cos, kc * g, kc * g2, blend), r).astype(np.float32)
-                    T = sum(np.float32(w) * np.exp(np.float32(-ka) * tt.astype(np.float32))
+                    T = sum(np.float32(w) * np.exp(np.float32(-ka) * np.asarray(tt, dtype=np.float32))
                             for w, tt in taus)
                     acc += np.float32(kb) * ph * T
                 S += acc[:, None] * e["E"].astype(np.float32)
