@@ -741,3 +741,71 @@ def test_soft_and_noise_clouds_converge_to_brute_force(noise, jitter, tol):
     obj, _ = _soft_cloud(noise)
     scene = make_scene([obj], SOFT_CAM, render={"jitter": jitter})
     check_level(scene, soft_truth(noise), tol, max_bound=1e-2, mode="marched")
+
+
+# =============================================================================================
+# a cloud of many small bulges: cells fit it loosely, empty spans of rays are skipped
+# =============================================================================================
+def _bulge_cloud():
+    rng = np.random.default_rng(7)
+    core = np.array([0.9, 0.8, 0.6])
+    obj = ellipsoid(tuple(core), None, 3.0, edge=0.3)
+    perts = []
+    for _ in range(80):
+        v = rng.normal(size=3)
+        v /= np.linalg.norm(v)
+        c = v * rng.uniform(0.6, 1.1) * core / core.max()
+        r = float(rng.uniform(0.15, 0.3))
+        perts.append({"center": c.tolist(), "radii": [r, r, r], "amplitude": -3.0})
+    obj["perturbations"] = perts
+    return obj
+
+
+BULGE_CAM = persp((0.3, -6, 1), (0, 0, 0), fov=35, w=32, h=24)
+
+
+@functools.lru_cache(maxsize=None)
+def bulge_truth():
+    scene = make_scene([_bulge_cloud()], BULGE_CAM)
+    o, d, _ = pixel_rays(BULGE_CAM)
+    s0, s1 = ellipsoid_interval(o, d, trs((0, 0, 0), scale=(1.7, 1.7, 1.7)), (1, 1, 1))
+    m = np.isfinite(s0)
+    truth = np.zeros(len(o))
+    truth[m] = ht.march(scene["objects"][0], o[m], d[m], s0[m], s1[m], 5000)
+    assert truth.max() > 0.5 and (truth > 0.01).mean() > 0.1
+    return truth
+
+
+BULGE_MISS = ("known limit (issue 5): the soft-band step is set from the 90th percentile of "
+              "|grad F| over the whole object; these bulges' steepest bands are thinner, and the "
+              "error is ~4.4x the tolerance at every level (per-ray band-aware steps needed)")
+
+
+@pytest.mark.parametrize("tol", tol_params({t: BULGE_MISS for t in TOLS}))
+def test_many_small_bulges_converge_to_brute_force(tol):
+    """80 small bulges (radius 0.15-0.3, amplitude -3) on a soft core (edge 0.3, sigma 3).
+    Truth: brute-force midpoint march, 5000 steps per ray over a sphere of radius 1.7 enclosing
+    every bulge (20000 steps agree to 3e-6).  Bound (check_level): relative RMSE <= tolerance,
+    non-increasing, max |alpha error| <= 1e-2 at tolerance <= 1e-3.  Known to miss (xfail,
+    strict): 4.4 % at 1e-2, 0.46 % at 1e-3."""
+    scene = make_scene([_bulge_cloud()], BULGE_CAM)
+    check_level(scene, bulge_truth(), tol, max_bound=1e-2, mode="marched")
+
+
+def test_skipping_empty_spans_changes_nothing_but_the_work(monkeypatch):
+    """The same cloud with empty-span skipping on for every ray (renderer.SKIP_MIN_PERTURBATIONS
+    = 1; by default it starts at 32 live perturbations per ray) and off: stretches of rays where
+    F's float32 lower bound is positive are skipped without sampling, so they must hold no
+    medium -- the error against the brute force may not grow by more than a tenth of the
+    tolerance (1e-3), and spans must have been skipped."""
+    from fclouds import renderer as rmod
+    ref = rgba_from_alpha(bulge_truth())
+    errs, skipped = [], []
+    for thr in (1, 10 ** 9):
+        monkeypatch.setattr(rmod, "SKIP_MIN_PERTURBATIONS", thr)
+        res = render_scene(sc.validate(ht.with_render(make_scene([_bulge_cloud()], BULGE_CAM),
+                                                   tolerance=1e-3)))
+        errs.append(rel_rmse(res, ref))
+        skipped.append(res.stats["spans_skipped"])
+    assert skipped[0] > 0 and skipped[1] == 0
+    assert errs[0] <= errs[1] + 1e-4

@@ -29,10 +29,12 @@ from .subdivision import subdivide
 from . import zscan
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
-BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_samples", "pad_samples")
+BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_samples", "pad_samples",
+                  "spans_skipped")
 RAYS_PER_BATCH = 16384
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
+SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
 
 
 class RenderResult:
@@ -232,7 +234,8 @@ class _Renderer:
         self._local = threading.local()
         self._lock = threading.Lock()
         self._stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
-                           perturbations_pruned=0, leaves=0, terminated_rays=0, zero_samples=0, pad_samples=0, mode="")
+                           perturbations_pruned=0, leaves=0, terminated_rays=0, zero_samples=0, pad_samples=0, spans_skipped=0,
+                           mode="")
         r = scene.get("render", {}) or {}
         self.threads = int(r.get("threads", 0) or 0) or min(4, os.cpu_count() or 1)
         self.atm = Atmosphere(scene.get("atmosphere"))
@@ -684,6 +687,7 @@ class _Renderer:
         # span of the ray instead (interval arithmetic on F along the ray): in the air and the
         # thin fringe of a dense medium the steps stay long
         capped = e_h < e_hobj
+        e_anyfull = (e_mask & e_full).any(axis=1)
         tmaxes = []
         for oi in vids:
             o = self.cscene.objects[oi]
@@ -701,6 +705,8 @@ class _Renderer:
         ptr = tfirst[ray_tile].copy()
         end = tlast[ray_tile]
         t_cur = np.full(n, -np.inf)
+        air = np.ones(n, dtype=bool)          # the ray's last pass met no medium
+        skip_spans = max((coeffs[oi].K for oi in vids), default=0) >= SKIP_MIN_PERTURBATIONS
         t_stop, dlen, jit = ctx["t_stop"], ctx["dlen"], ctx["jit"]
         C = STEPS_PER_PASS
         steps_c = np.arange(C + 1, dtype=np.float64)
@@ -741,6 +747,34 @@ class _Renderer:
                     s_hi = (Flo <= 0).astype(float) if o.edge <= 0 else np.clip(-Flo / o.edge, 0.0, 1.0)
                     sig_span[sel] += o.sigma0 * tmaxes[k] * s_hi
                 h_w[cb] = np.minimum(H, st.tau_step / np.maximum(sig_span, 1e-300) * grow_c)
+            # a ray whose last pass met no medium, in an interval no object fills: a pass's span
+            # where F > 0 for every object there (a float32 lower bound) holds nothing: skipped.
+            # Worth it where the rays carry many perturbations (cells fit clouds of many small
+            # bulges loosely: a third of blobs1000's samples were outside it, 18 % less CPU);
+            # with a dozen (the target cloud) the bounds cost more than the samples they save
+            sk = np.nonzero(air[rows] & ~e_anyfull[e])[0] if skip_spans else []
+            if len(sk):
+                H = e_h[e[sk]] * (grow[sk] if self.adaptive_steps else 1.0)
+                span = np.minimum(b[sk], a[sk] + C * H / dlen[rows[sk]])
+                empty = np.ones(len(sk), dtype=bool)
+                for k, oi in enumerate(vids):
+                    sel = np.nonzero(e_mask[e[sk], k])[0]
+                    if len(sel) == 0:
+                        continue
+                    rc = coeffs[oi]
+                    rr = rows[sk[sel]]
+                    tm = rc.tm[rr]
+                    empty[sel] &= rc.empty32(rr, a[sk[sel]] - tm, span[sel] - tm)
+                if np.any(empty):
+                    es = sk[empty]
+                    self.stats["spans_skipped"] += len(es)
+                    t_cur[rows[es]] = span[empty]
+                    ptr[rows[es][span[empty] >= b[es]]] += 1
+                    keep = np.ones(len(rows), dtype=bool)
+                    keep[es] = False
+                    rows, e, a, b, h_w = rows[keep], e[keep], a[keep], b[keep], h_w[keep]
+                    if len(rows) == 0:
+                        continue
             h_t = h_w / dlen[rows]
             # jitter against banding shifts the phase of each ray's step grid (its first step in
             # a cell is a fraction of a step); samples stay at step midpoints, so the
@@ -758,6 +792,7 @@ class _Renderer:
                     self._sample_object(int(oi), coeffs[oi], rows[sel], e_full[e[sel], k],
                                         ts[sel], bnd[sel], ctx, sigma, j, sel)
             film.composite_steps(rows, bnd, sigma, j)
+            air[rows] = ~(sigma > 0).any(axis=1)
             t_cur[rows] = bnd[:, -1]
             ptr[rows[bnd[:, -1] >= b]] += 1
 

@@ -233,11 +233,7 @@ class RayCoefficients:
 
     def value32(self, r, u):
         """F in float32 at u (m, C) of rows r (m,): for sampling, where 1e-7 relative is plenty."""
-        if not hasattr(self, "_f32"):
-            f = np.float32
-            self._f32 = (self.base.astype(f),) + ((self.A.astype(f), self.B.astype(f),
-                                                   self.C.astype(f), self.amp.astype(f))
-                                                  if self.K else ())
+        self._ensure_f32()
         u = u.astype(np.float32)
         out = np.empty(u.shape, dtype=np.float32)
         step = max(1, MAX_ELEMS // max(1, self.K * u.shape[1]))
@@ -254,6 +250,51 @@ class RayCoefficients:
                 q *= q * q
                 v += np.einsum("mck,mck->mc", q, np.broadcast_to(amp, q.shape))
             out[sl] = v
+        return out
+
+    def _ensure_f32(self):
+        if not hasattr(self, "_f32"):
+            f = np.float32
+            self._f32 = (self.base.astype(f),) + ((self.A.astype(f), self.B.astype(f),
+                                                   self.C.astype(f), self.amp.astype(f))
+                                                  if self.K else ())
+
+    def empty32(self, r, u0, u1):
+        """True where F > 0 all over [u0, u1] on rays r, decided in float32 from a lower bound
+        of F (each perturbation at its own worst end: a bulge at the largest value its quadric
+        takes there, a carving at the smallest).  The bound must exceed 1e-4 of the magnitude of
+        the terms it sums, so float32 round-off cannot call a span empty that is not."""
+        self._ensure_f32()
+        f = np.float32
+        out = np.empty(len(r), dtype=bool)
+        for sl in self.chunks(len(r)):
+            rr = r[sl]
+            a0 = u0[sl].astype(f)[:, None]
+            a1 = u1[sl].astype(f)[:, None]
+            bc = np.take(self._f32[0], rr, axis=0)
+            a, b, c = bc[:, 0:1], bc[:, 1:2], bc[:, 2:3]
+            v0 = (a * a0 + b) * a0 + c
+            v1 = (a * a1 + b) * a1 + c
+            with np.errstate(divide="ignore", invalid="ignore"):
+                us = -b / (f(2.0) * a)
+                vs = c - b * b / (f(4.0) * a)
+            lo = np.minimum(v0, v1)
+            lo = np.where((a > 0) & (us > a0) & (us < a1), vs, lo)[:, 0]
+            mag = np.abs(lo) + np.abs(c[:, 0])
+            if self.K:
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._f32[1:])
+                q0 = (A * a0 + B) * a0 + C
+                q1 = (A * a1 + B) * a1 + C
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    qs = C - B * B / (f(4.0) * A)
+                    inside = ((-B / (f(2.0) * A)) > a0) & ((-B / (f(2.0) * A)) < a1)
+                hiq = np.where(inside & (A < 0), qs, np.maximum(q0, q1))
+                loq = np.where(inside & (A > 0), qs, np.minimum(q0, q1))
+                qq = np.maximum(np.where(amp < 0, hiq, loq), f(0.0))
+                t = qq * qq * qq * amp
+                lo = lo + t.sum(axis=1)
+                mag = mag + np.abs(t).sum(axis=1)
+            out[sl] = lo > f(1e-4) * mag
         return out
 
     def bounds(self, r, u0, u1):
