@@ -286,6 +286,29 @@ def test_cloud_in_exp_fog_in_front_of_a_wall(path):
 SLAB_H, SLAB_SIGMA, SLAB_ALBEDO, SLAB_G, SLAB_E = 0.6, 2.0, 0.9, 0.5, 3.0
 
 
+def _slab_render(sigma, sun_zenith_deg, render):
+    """The slab of the closed form below rendered with `render` settings; returns (res, ray
+    origins, ray directions, sun travel direction, mu_s, closed-form radiance per pixel)."""
+    alpha = math.radians(20.0)
+    vdir = np.array([0.0, math.sin(alpha), -math.cos(alpha)])
+    cam = {"type": "orthographic", "ortho_height": 3.0, "width": 32, "height": 24,
+           "matrix_world": look_at(tuple(-6 * vdir), (0, 0, 0)), "near": 0.0, "far": 100.0}
+    slab = {"primitive": {"type": "plane", "normal": [0, 0, 1], "offset": SLAB_H / 2},
+            "bounds": {"min": [-2, -2, -SLAB_H / 2], "max": [2, 2, SLAB_H]},
+            "material": {"type": "volume", "density": sigma, "albedo": [SLAB_ALBEDO] * 3,
+                         "phase_g": SLAB_G}}
+    ts = math.radians(sun_zenith_deg)
+    sun = np.array([0.8 * math.sin(ts), 0.6 * math.sin(ts), -math.cos(ts)])
+    scene = validate(make(cam, [slab], [{"type": "sun", "direction": sun.tolist(),
+                                         "irradiance": SLAB_E}], render=render))
+    res = render_scene(scene)
+    o, d, _ = pixel_rays(scene["camera"])
+    mu_v, mu_s = -d[:, 2], math.cos(ts)
+    k = sigma * (1 / mu_s + 1 / mu_v)
+    want = SLAB_ALBEDO * sigma * hg(-(d @ sun), SLAB_G) * SLAB_E / mu_v * (-np.expm1(-k * SLAB_H)) / k
+    return res, o, d, sun, mu_s, want
+
+
 @pytest.mark.parametrize("jitter", [
     False,
     True,
@@ -310,21 +333,7 @@ def test_sunlit_slab_single_scattering_closed_form(sun_zenith_deg, jitter):
     the light's transmittance, so its relative error is at most that (~1 %), plus 0.5 % for the
     along-ray quadrature at the render tolerance 1e-3 (a few samples' worth of its target RMSE).
     The mean over pixels (bias) must be within 0.3 %."""
-    alpha = math.radians(20.0)
-    vdir = np.array([0.0, math.sin(alpha), -math.cos(alpha)])
-    cam = {"type": "orthographic", "ortho_height": 3.0, "width": 32, "height": 24,
-           "matrix_world": look_at(tuple(-6 * vdir), (0, 0, 0)), "near": 0.0, "far": 100.0}
-    slab = {"primitive": {"type": "plane", "normal": [0, 0, 1], "offset": SLAB_H / 2},
-            "bounds": {"min": [-2, -2, -SLAB_H / 2], "max": [2, 2, SLAB_H]},
-            "material": {"type": "volume", "density": SLAB_SIGMA, "albedo": [SLAB_ALBEDO] * 3,
-                         "phase_g": SLAB_G}}
-    ts = math.radians(sun_zenith_deg)
-    sun = np.array([0.8 * math.sin(ts), 0.6 * math.sin(ts), -math.cos(ts)])
-    scene = validate(make(cam, [slab], [{"type": "sun", "direction": sun.tolist(),
-                                         "irradiance": SLAB_E}], render={"jitter": jitter}))
-    res = render_scene(scene)
-    o, d, _ = pixel_rays(scene["camera"])
-    mu_v, mu_s = -d[:, 2], math.cos(ts)
+    res, o, d, sun, mu_s, want = _slab_render(SLAB_SIGMA, sun_zenith_deg, {"jitter": jitter})
     top = o + ((SLAB_H / 2 - o[:, 2]) / d[:, 2])[:, None] * d
     bottom = o + ((-SLAB_H / 2 - o[:, 2]) / d[:, 2])[:, None] * d
     sun_entry = bottom - (SLAB_H / mu_s) * sun      # where the sun ray to the bottom point enters
@@ -332,8 +341,6 @@ def test_sunlit_slab_single_scattering_closed_form(sun_zenith_deg, jitter):
     ok = np.ones(len(o), dtype=bool)
     for p in (top, bottom, sun_entry):
         ok &= np.all(np.abs(p[:, :2]) < lim, axis=1)
-    k = SLAB_SIGMA * (1 / mu_s + 1 / mu_v)
-    want = SLAB_ALBEDO * SLAB_SIGMA * hg(-(d @ sun), SLAB_G) * SLAB_E / mu_v * (-np.expm1(-k * SLAB_H)) / k
     got = rgb_of(res)
     assert ok.sum() > 300
     rel = got[ok] / want[ok, None] - 1
@@ -350,25 +357,9 @@ def test_dense_sunlit_slab_within_the_tolerance(sigma):
     the camera seeing only the first 1/sigma of it): every pixel must be within the render
     tolerance (0.01) of it.  Before the light grid's entry tables and the along-step decay of the
     source, sigma 200 rendered 73 % too dark on average."""
-    alpha = math.radians(20.0)
-    vdir = np.array([0.0, math.sin(alpha), -math.cos(alpha)])
-    cam = {"type": "orthographic", "ortho_height": 3.0, "width": 32, "height": 24,
-           "matrix_world": look_at(tuple(-6 * vdir), (0, 0, 0)), "near": 0.0, "far": 100.0}
-    slab = {"primitive": {"type": "plane", "normal": [0, 0, 1], "offset": SLAB_H / 2},
-            "bounds": {"min": [-2, -2, -SLAB_H / 2], "max": [2, 2, SLAB_H]},
-            "material": {"type": "volume", "density": sigma, "albedo": [SLAB_ALBEDO] * 3,
-                         "phase_g": SLAB_G}}
-    ts = math.radians(55.0)
-    sun = np.array([0.8 * math.sin(ts), 0.6 * math.sin(ts), -math.cos(ts)])
-    scene = validate(make(cam, [slab], [{"type": "sun", "direction": sun.tolist(),
-                                         "irradiance": SLAB_E}], render={"tolerance": 0.01}))
-    res = render_scene(scene)
-    o, d, _ = pixel_rays(scene["camera"])
-    mu_v, mu_s = -d[:, 2], math.cos(ts)
+    res, o, d, _sun, _mu_s, want = _slab_render(sigma, 55.0, {"tolerance": 0.01})
     top = o + ((SLAB_H / 2 - o[:, 2]) / d[:, 2])[:, None] * d
     ok = np.all(np.abs(top[:, :2]) < 1.9, axis=1)
-    k = sigma * (1 / mu_s + 1 / mu_v)
-    want = SLAB_ALBEDO * sigma * hg(-(d @ sun), SLAB_G) * SLAB_E / mu_v * (-np.expm1(-k * SLAB_H)) / k
     rel = rgb_of(res)[ok] / want[ok, None] - 1
     assert ok.sum() > 300
     assert np.abs(rel).max() <= 0.01
