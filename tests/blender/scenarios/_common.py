@@ -4,7 +4,6 @@ Usage inside a scenario: ``bpy, pkg = install(sys.argv[1])`` then ``emit({...})`
 The pytest side sets HOME to a fresh temporary directory (isolated user config/extensions).
 """
 import json
-import os
 import sys
 
 RESULT_TAG = "FCLOUDS_RESULT "

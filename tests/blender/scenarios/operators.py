@@ -1,6 +1,5 @@
 """Every operator, property round trip through save/load, undo, bad values."""
 import json
-import math
 import os
 import sys
 import tempfile
