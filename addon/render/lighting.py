@@ -459,6 +459,13 @@ class _Grid:
         cols = np.nonzero(tmax > tmin)[0]
         acc = np.zeros(nu * nv)
         tau = np.zeros((nu * nv, nw), dtype=np.float32)
+        def dens(pts):
+            """sigma at points, opaque surfaces as an effectively infinite one."""
+            sig = np.asarray(density(pts), dtype=np.float64)
+            if opaque is not None:
+                sig = np.where(np.asarray(opaque(pts), dtype=bool), 1e30, sig)
+            return sig
+
         co, cd, cmin, cmax = col_o[cols], col_d[cols], tmin[cols], tmax[cols]
         ds = ht * np.linalg.norm(cd, axis=1) / substeps
         a = np.zeros(len(cols))
@@ -472,22 +479,11 @@ class _Grid:
                 idx = np.nonzero((t >= cmin) & (t <= cmax))[0]
                 for s in range(0, len(idx), _BATCH):
                     part = idx[s:s + _BATCH]
-                    pts = co[part] + t * cd[part]
-                    sig = np.asarray(density(pts), dtype=np.float64)
-                    if opaque is not None:
-                        sig = np.where(np.asarray(opaque(pts), dtype=bool), 1e30, sig)
-                    a[part] += sig * ds[part]
+                    a[part] += dens(co[part] + t * cd[part]) * ds[part]
                 evaluated += len(idx)
             tau[cols, k] = np.minimum(a, 1e4)
         del acc
         self.tau = tau.reshape(nu, nv, nw)
-
-        def dens(pts):
-            sig = np.asarray(density(pts), dtype=np.float64)
-            if opaque is not None:
-                sig = np.where(np.asarray(opaque(pts), dtype=bool), 1e30, sig)
-            return sig
-
         self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau)
         self.evaluated = evaluated + self.fine_evaluated
 

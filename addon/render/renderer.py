@@ -170,6 +170,14 @@ def _texture_smoothness(tex):
     return cached
 
 
+def _texture_max(obj):
+    """The largest factor an object's texture puts on its density (1 without a texture)."""
+    if obj.texture is None:
+        return 1.0
+    lo_t, hi_t = obj.texture.value_range
+    return (1.0 - lo_t) if obj.inverse else hi_t
+
+
 def _shadow_feature(volumes):
     """The finest texture cell (world units) of the volumes whose texture is optically thick at
     that scale (sigma0 x largest texture factor x cell >= 1): their shadows are as sharp as the
@@ -179,9 +187,7 @@ def _shadow_feature(volumes):
         if o.texture is None:
             continue
         cell = o.texture.cell_size * float(np.linalg.svd(o.M[:3, :3], compute_uv=False).min())
-        lo_t, hi_t = o.texture.value_range
-        tmax = (1.0 - lo_t) if o.inverse else hi_t
-        if o.sigma0 * tmax * cell >= 1.0:
+        if o.sigma0 * _texture_max(o) * cell >= 1.0:
             feat = cell if feat is None else min(feat, cell)
     return feat
 
@@ -632,11 +638,7 @@ class _Renderer:
             o = self.cscene.objects[oi]
             m = oids == oi
             s = np.ones(int(m.sum())) if o.edge <= 0 else np.clip(-F_lo[m] / o.edge, 0.0, 1.0)
-            tmax = 1.0
-            if o.texture is not None:
-                lo_t, hi_t = o.texture.value_range
-                tmax = (1.0 - lo_t) if o.inverse else hi_t
-            out[m] = o.sigma0 * s * tmax
+            out[m] = o.sigma0 * s * _texture_max(o)
         return out
 
     # marched Z-scan -------------------------------------------------------------------------------
@@ -688,14 +690,7 @@ class _Renderer:
         # thin fringe of a dense medium the steps stay long
         capped = e_h < e_hobj
         e_anyfull = (e_mask & e_full).any(axis=1)
-        tmaxes = []
-        for oi in vids:
-            o = self.cscene.objects[oi]
-            if o.texture is None:
-                tmaxes.append(1.0)
-            else:
-                lo_t, hi_t = o.texture.value_range
-                tmaxes.append((1.0 - lo_t) if o.inverse else hi_t)
+        tmaxes = [_texture_max(self.cscene.objects[oi]) for oi in vids]
         ntiles = len(ctx["rstart"])
         tfirst = np.searchsorted(e_tile, np.arange(ntiles))
         tlast = np.searchsorted(e_tile, np.arange(ntiles), side="right")

@@ -272,25 +272,12 @@ class RayCoefficients:
             a0 = u0[sl].astype(f)[:, None]
             a1 = u1[sl].astype(f)[:, None]
             bc = np.take(self._f32[0], rr, axis=0)
-            a, b, c = bc[:, 0:1], bc[:, 1:2], bc[:, 2:3]
-            v0 = (a * a0 + b) * a0 + c
-            v1 = (a * a1 + b) * a1 + c
-            with np.errstate(divide="ignore", invalid="ignore"):
-                us = -b / (f(2.0) * a)
-                vs = c - b * b / (f(4.0) * a)
-            lo = np.minimum(v0, v1)
-            lo = np.where((a > 0) & (us > a0) & (us < a1), vs, lo)[:, 0]
-            mag = np.abs(lo) + np.abs(c[:, 0])
+            lo = qd.quadratic_range(bc[:, 0:1], bc[:, 1:2], bc[:, 2:3], a0, a1)[0][:, 0]
+            mag = np.abs(lo) + np.abs(bc[:, 2])
             if self.K:
                 A, B, C, amp = (np.take(x, rr, axis=0) for x in self._f32[1:])
-                q0 = (A * a0 + B) * a0 + C
-                q1 = (A * a1 + B) * a1 + C
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    qs = C - B * B / (f(4.0) * A)
-                    inside = ((-B / (f(2.0) * A)) > a0) & ((-B / (f(2.0) * A)) < a1)
-                hiq = np.where(inside & (A < 0), qs, np.maximum(q0, q1))
-                loq = np.where(inside & (A > 0), qs, np.minimum(q0, q1))
-                qq = np.maximum(np.where(amp < 0, hiq, loq), f(0.0))
+                ql, qh = qd.quadratic_range(A, B, C, a0, a1)
+                qq = np.maximum(np.where(amp < 0, qh, ql), f(0.0))
                 t = qq * qq * qq * amp
                 lo = lo + t.sum(axis=1)
                 mag = mag + np.abs(t).sum(axis=1)
