@@ -27,6 +27,7 @@ from .errors import RenderCancelled
 from .objects import compile_scene
 from .subdivision import subdivide
 from . import zscan
+from .blas import single_threaded_blas
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
 BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_samples", "pad_samples",
@@ -910,4 +911,5 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
 
     occluder_depth: optional (H, W) camera depths of opaque geometry rendered elsewhere (e.g. the
     Blender scene): each ray ends there, so only what lies in front of it is in the result."""
-    return _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth).run()
+    with single_threaded_blas():
+        return _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth).run()
