@@ -690,6 +690,15 @@ class _Renderer:
         # span of the ray instead (interval arithmetic on F along the ray): in the air and the
         # thin fringe of a dense medium the steps stay long
         capped = e_h < e_hobj
+        # a pass runs on from an interval into the next one of its ray when they touch and hold
+        # the same objects (they differ in where an object fills its cells: the step changes,
+        # F may be skipped in one of them): most of the cloud's rays cross fringe / core /
+        # fringe, and a pass ending at each interval end left ~40 % of the slots as padding
+        nxt = np.full(len(heads), -1, dtype=np.int64)
+        if len(heads) > 1:
+            link = (e_tile[1:] == e_tile[:-1]) & (e_t0[1:] == e_t1[:-1]) \
+                & np.all(e_mask[1:] == e_mask[:-1], 1) & ~capped[1:] & ~capped[:-1]
+            nxt[:-1][link] = np.nonzero(link)[0] + 1
         e_anyfull = (e_mask & e_full).any(axis=1)
         tmaxes = [_texture_max(self.cscene.objects[oi]) for oi in vids]
         ntiles = len(ctx["rstart"])
@@ -773,24 +782,62 @@ class _Renderer:
                         continue
             h_t = h_w / dlen[rows]
             # jitter against banding shifts the phase of each ray's step grid (its first step in
-            # a cell is a fraction of a step); samples stay at step midpoints, so the
-            # quadrature keeps its second order
-            first = np.where(a <= e_t0[e], np.maximum(jit[rows], 0.02), 1.0) * h_t
-            edges = a[:, None] + first[:, None] + (steps_c[None, :] - 1.0) * h_t[:, None]
-            edges[:, 0] = a
-            bnd = np.minimum(edges, b[:, None])
+            # a cell is a fraction of a step; a ray running on from a touching interval keeps
+            # its phase); samples stay at step midpoints, so the quadrature keeps its second
+            # order
+            first = np.where(t_cur[rows] < e_t0[e], np.maximum(jit[rows], 0.02), 1.0) * h_t
+            e_end, b_end = e, b
+            full_rows = e_full[e]
+            if np.any(nxt[e] >= 0):
+                bnd, e_end, b_end, full_rows = self._chained_steps(
+                    rows, e, a, b, first, h_t, grow, nxt, e_h, e_t1, e_full, t_stop, dlen, C)
+            else:
+                edges = a[:, None] + first[:, None] + (steps_c[None, :] - 1.0) * h_t[:, None]
+                edges[:, 0] = a
+                bnd = np.minimum(edges, b[:, None])
             ts = 0.5 * (bnd[:, :-1] + bnd[:, 1:])
             sigma = np.zeros((len(rows), C), dtype=np.float32)
             j = np.zeros((len(rows), C, 3), dtype=np.float32)
             for k, oi in enumerate(vids):
                 sel = np.nonzero(e_mask[e, k])[0]
                 if len(sel):
-                    self._sample_object(int(oi), coeffs[oi], rows[sel], e_full[e[sel], k],
+                    self._sample_object(int(oi), coeffs[oi], rows[sel], full_rows[sel, k],
                                         ts[sel], bnd[sel], ctx, sigma, j, sel)
             film.composite_steps(rows, bnd, sigma, j)
             air[rows] = ~(sigma > 0).any(axis=1)
             t_cur[rows] = bnd[:, -1]
-            ptr[rows[bnd[:, -1] >= b]] += 1
+            ptr[rows] = e_end
+            ptr[rows[bnd[:, -1] >= b_end]] += 1
+
+    @staticmethod
+    def _chained_steps(rows, e, a, b, first, h_t, grow, nxt, e_h, e_t1, e_full, t_stop, dlen, C):
+        """The C steps of a pass on rows starting in intervals e at a (ending at b), running on
+        into the next touching interval nxt[e] at its own step where one ends.  Steps end at
+        interval ends.  Returns the step boundaries (rows, C + 1), the interval and its end
+        where each row stopped, and per row whether every interval it stepped through is full
+        (for each object)."""
+        m = len(rows)
+        bnd = np.empty((m, C + 1))
+        bnd[:, 0] = a
+        cur, ecur, bcur, h = a, e.copy(), b.copy(), h_t.copy()
+        full_rows = e_full[e].copy()
+        ts_r = t_stop[rows]
+        step = first
+        for c in range(1, C + 1):
+            cur = np.minimum(cur + step, bcur)
+            bnd[:, c] = cur
+            step = h
+            if c == C:
+                break
+            adv = np.nonzero((cur >= bcur) & (nxt[ecur] >= 0) & (bcur < ts_r))[0]
+            if len(adv):
+                en = nxt[ecur[adv]]
+                ecur[adv] = en
+                bcur[adv] = np.minimum(e_t1[en], ts_r[adv])
+                g = grow[adv] if np.ndim(grow) else grow
+                h[adv] = e_h[en] * g / dlen[rows[adv]]
+                full_rows[adv] &= e_full[en]
+        return bnd, ecur, bcur, full_rows
 
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
         """Extinction and source of one volume at the steps of rows: added into sigma, j
