@@ -246,3 +246,60 @@ def test_dense_cloud_interval_is_accurate():
     # for a very dense interval only the first ~1/sigma matters
     np.testing.assert_allclose(i1[0], f0 / sigma, rtol=5e-3)
     np.testing.assert_allclose(i2[0], (a[0] * f0 / sigma) * c[0], rtol=5e-3)
+
+
+@pytest.mark.parametrize("fog", [
+    None,
+    {"type": "exp", "color": [0.5, 0.6, 0.7], "density": 0.3, "start": 2.5},
+    {"type": "exp2", "color": [0.5, 0.6, 0.7], "density": 0.3, "start": 2.5},
+    {"type": "linear", "color": [0.5, 0.6, 0.7], "start": 1.0, "end": 6.0},
+])
+@pytest.mark.parametrize("with_layers", [False, True])
+def test_short_steps_match_the_exact_interval(fog, with_layers):
+    """Atmosphere.steps (the marched Z-scan's steps inside clouds) against the exact interval of
+    every step: within 0.5 % of the largest step's value at steps of 0.1 (atmospheric extinction
+    up to ~1.5 here), and second order — halving the steps cuts the error by 3x or more.  Rows
+    whose steps cross a layer altitude, the fog's start or the linear fog's end, or hold a fog
+    optical depth above 0.2 in a step, are flagged (not ok) and left to the exact interval."""
+    if fog is None and not with_layers:
+        pytest.skip("nothing to integrate")
+    atm = Atmosphere({"fog": fog, "layers": LAYERS if with_layers else None})
+    rng = np.random.default_rng(11)
+    m, C = 300, 8
+    o = np.column_stack([np.zeros(m), np.zeros(m), rng.uniform(-0.5, 4.5, m)])
+    d = rng.normal(size=(m, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    s0 = rng.uniform(0.0, 8.0, m)
+    sigma = rng.choice([0.0, 1.0, 8.0], size=(m, C)) * rng.uniform(0.5, 1.0, (m, C))
+    frac = rng.uniform(0.2, 1.0, (m, C))
+    out = []
+    for h in (0.1, 0.05):
+        s = np.concatenate([s0[:, None], s0[:, None] + np.cumsum(h * frac, axis=1)], axis=1)
+        i1, i2, ok = atm.steps(o, d, s, sigma)
+        rr = np.repeat(np.arange(m), C)
+        e1, e2 = atm.interval(o[rr], d[rr], s[:, :-1].ravel(), s[:, 1:].ravel(), sigma.ravel())
+        e1, e2 = e1.reshape(m, C), e2.reshape(m, C, 3)
+        # left to the exact interval: rows crossing a layer altitude, the fog's start or the
+        # linear fog's end, or where the fog's optical depth over a step exceeds 0.2
+        sa, sb = s[:, 0], s[:, -1]
+        crosses = np.zeros(m, dtype=bool)
+        if with_layers:
+            za, zb = o[:, 2] + sa * d[:, 2], o[:, 2] + sb * d[:, 2]
+            for la in LAYERS:
+                crosses |= (za - la["altitude"]) * (zb - la["altitude"]) < 0
+        if fog is not None:
+            for x in (fog["start"], fog["end"] if fog["type"] == "linear" else np.inf):
+                crosses |= (sa < x) & (sb > x)
+            fs = atm._fog_f(s)
+            with np.errstate(divide="ignore", invalid="ignore"):
+                crosses |= np.any(np.log(fs[:, :-1] / fs[:, 1:]) > 0.2, axis=1)
+        assert np.array_equal(~ok, crosses)
+        assert ok.sum() >= m // 3
+        assert np.isfinite(i1[ok]).all() and np.isfinite(i2[ok]).all()
+        d1 = np.abs(i1 - e1) / np.abs(e1[ok]).max()
+        d2 = np.abs(i2 - e2).max(axis=2) / np.abs(e2[ok]).max()
+        out.append((ok, np.maximum(d1, d2).max(axis=1)))
+        assert out[-1][1][ok].max() <= 5e-3, (h, out[-1][1][ok].max())
+    both = out[0][0] & out[1][0]
+    errs = [out[0][1][both].max(), out[1][1][both].max()]
+    assert errs[1] <= errs[0] / 3 or errs[0] < 1e-9, errs

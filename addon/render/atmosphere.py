@@ -40,8 +40,17 @@ import numpy as np
 __all__ = ["Atmosphere"]
 
 _E_CLIP = 40.0          # optical depth (from s0) beyond which an interval's integrand is dropped
+_STEP_FOG_TAU = 0.2     # Atmosphere.steps: the fog's optical depth per step it models
 _FAR = 1e13             # stands for "infinity" in interval ends
 _GL = {n: np.polynomial.legendre.leggauss(n) for n in (8, 16, 32)}
+
+
+def _ramp(x):
+    """(1 - e^-x (1 + x)) / x^2 = Int_0^1 u e^(-x u) du, for x >= 0 (1/2 at 0)."""
+    with np.errstate(invalid="ignore", over="ignore", divide="ignore"):
+        xs = np.where(x < 1e-3, 1.0, x)
+        big = -(np.expm1(-xs) + xs * np.exp(-xs)) / (xs * xs)
+    return np.where(x < 1e-3, 0.5 - x / 3.0 + x * x / 8.0, big)
 
 
 def _expint(k, length):
@@ -81,6 +90,12 @@ class Atmosphere:
                 if np.any(np.diff(alt) < 0):
                     raise ValueError("atmosphere layers must have non-decreasing altitudes")
                 self.alt, self.att, self.col = alt, att, col
+                # per altitude segment: its base, height, and attenuation and colour with their
+                # slopes (0 across a sharp step)
+                h = np.diff(alt)
+                inv = np.where(h > 0, 1.0 / np.where(h > 0, h, 1.0), 0.0)
+                self._segments = (alt[:-1], h, att[:-1], np.diff(att) * inv, col[:-1],
+                                  np.diff(col, axis=0) * inv[:, None])
         self.has_layers = self.alt is not None
         self.active = self.fog is not None or self.has_layers
 
@@ -127,18 +142,15 @@ class Atmosphere:
     # --------------------------------------------------------------- layers
     def _layer_ac(self, j, z):
         """Attenuation (..,) and colour (..,3) at altitudes z inside layer interval j (-1/K-1 = none)."""
-        alt, att, col = self.alt, self.att, self.col
-        k = len(alt)
-        ok = (j >= 0) & (j < k - 1)
-        jj = np.clip(j, 0, k - 2)
-        z0, z1 = alt[jj], alt[jj + 1]
-        h = z1 - z0
-        with np.errstate(invalid="ignore", divide="ignore"):
-            t = np.clip(np.where(h > 0, (z - z0) / np.where(h > 0, h, 1.0), 0.0), 0.0, 1.0)
-        t = np.where(np.isfinite(t), t, 0.0)
-        a = np.where(ok, att[jj] + t * (att[jj + 1] - att[jj]), 0.0)
-        c = col[jj] + t[..., None] * (col[jj + 1] - col[jj])
-        c = np.where(ok[..., None], c, 0.0)
+        z0, h, a0, sa, c0, sc = self._segments
+        ok = (j >= 0) & (j < len(z0))
+        jj = np.clip(j, 0, len(z0) - 1)
+        with np.errstate(invalid="ignore"):
+            u = np.clip(z - np.take(z0, jj), 0.0, np.take(h, jj))
+        u = np.where(ok & np.isfinite(u), u, 0.0)
+        a = np.where(ok, np.take(a0, jj) + u * np.take(sa, jj), 0.0)
+        c = np.take(c0, jj, axis=0) + u[..., None] * np.take(sc, jj, axis=0)
+        c *= ok[..., None]
         return a, c
 
     def _layer_index(self, z):
@@ -239,6 +251,77 @@ class Atmosphere:
             return i1a + i1b, (rho * i1b)[:, None] * fog["color"][None, :]
         return self._interval_quadrature(o, d, s0, np.maximum(s1, s0), sigma)
 
+    def steps(self, origins, dirs, s, sigma):
+        """(I1 (m, C), I2 (m, C, 3), ok (m,)): :meth:`interval` of the consecutive steps
+        [s[:, c], s[:, c+1]] of each ray (s (m, C+1) non-decreasing distances from the eye,
+        sigma (m, C) the cloud's extinction per unit length on each step), for steps far shorter
+        than the atmosphere's own scales (the marched Z-scan's steps inside clouds).
+
+        On each step the atmosphere's transmittance is taken as an exponential: through its
+        values at both ends for the fog (exact for exp fog), at the mean of the layer
+        attenuation at both ends for the layers (exact: linear in altitude inside a layer); the
+        in-scatter per unit length and unit transmittance (fog rate -f'/f x fog colour + layer
+        attenuation x colour) as linear between its values at both ends (exact for exp and
+        exp2 fog), integrated exactly against the step's exponential.  Rows whose steps cross a layer
+        altitude, the fog's start or the linear fog's end, where the rates jump or kink, or where the transmittance falls to 0 (a step fog), are not covered: ok is
+        False there and the caller integrates them with :meth:`interval`."""
+        o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
+        d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
+        s = np.asarray(s, dtype=np.float64)
+        sigma = np.maximum(np.asarray(sigma, dtype=np.float64), 0.0)
+        L = np.maximum(s[:, 1:] - s[:, :-1], 0.0)
+        f = self._fog_f(s)
+        fa, fb = f[:, :-1], f[:, 1:]
+        ok = ~np.any((fa > 0) & (fb <= 0) & (L > 0), axis=1)
+        s_a, s_b = s[:, 0], s[:, -1]
+        if self.fog is not None:
+            # the fog's rate jumps or kinks where it starts (and the linear fog's where it ends)
+            ends = (self.fog["start"], self.fog["end"]) if self.fog["type"] == "linear" \
+                else (self.fog["start"],)
+            for x in ends:
+                ok &= ~((s_a < x) & (s_b > x))
+        if self.has_layers:
+            # the layers' attenuation has kinks (or steps) at their altitudes
+            za = self._z_at(o[:, 2], d[:, 2], s_a)
+            zb = self._z_at(o[:, 2], d[:, 2], s_b)
+            lo, hi = np.minimum(za, zb), np.maximum(za, zb)
+            ok &= np.searchsorted(self.alt, lo, side="right") == np.searchsorted(self.alt, hi, side="left")
+        with np.errstate(divide="ignore", invalid="ignore"):
+            kf = np.where((L > 0) & (fa > 0) & (fb > 0), np.log(fa / np.where(fb > 0, fb, 1.0))
+                          / np.where(L > 0, L, 1.0), 0.0)
+        kf = np.maximum(kf, 0.0)
+        # and where the fog's own optical depth over a step is not small (the linear fog's
+        # rate 1/(end - s) grows without bound toward its end): the models below are good to
+        # about (kf L)^2 / 8
+        ok &= np.all(kf * L <= _STEP_FOG_TAU, axis=1)
+        # the in-scatter per unit length and unit transmittance at the steps' ends, linear
+        # across each step (the fog's rate -f'/f, the layers' attenuation x colour)
+        eps = np.zeros(s.shape + (3,))
+        if self.fog is not None:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                rate = np.where(f > 0, self._fog_rate(s, f) / np.where(f > 0, f, 1.0), 0.0)
+            eps += rate[..., None] * self.fog["color"]
+        if self.has_layers:
+            oz, dz = o[:, 2].copy(), d[:, 2].copy()
+            z = self._z_at(oz[:, None], dz[:, None], s)
+            j = self._layer_index(0.5 * (z[:, :-1] + z[:, 1:]))
+            a_a, c_a = self._layer_ac(j, z[:, :-1])
+            a_b, c_b = self._layer_ac(j, z[:, 1:])
+            al = 0.5 * (a_a + a_b)          # the layer's mean attenuation (linear in z)
+            aL = al * L
+            Fc = fa * np.exp(-self._layer_tau(oz, dz, s[:, 0].copy()))[:, None] \
+                * np.exp(-(np.cumsum(aL, axis=1) - aL))
+            e_a = eps[:, :-1] + a_a[..., None] * c_a
+            e_b = eps[:, 1:] + a_b[..., None] * c_b
+        else:
+            al = 0.0
+            Fc = fa
+            e_a, e_b = eps[:, :-1], eps[:, 1:]
+        kappa = sigma + kf + al
+        I1 = Fc * _expint(kappa, L)
+        I2 = I1[..., None] * e_a + (Fc * L * _ramp(kappa * L))[..., None] * (e_b - e_a)
+        return I1, I2, ok
+
     # ------------------------------------------------------------ quadrature
     def _interval_quadrature(self, o, d, s0, s1, sigma):
         n = len(s0)
@@ -296,8 +379,30 @@ class Atmosphere:
             pb[sub] = hi
             e_end = e_end.copy()
             e_end[sub] = _E_CLIP
-        var = float(np.max(e_end - e_s)) if len(e_s) else 0.0
-        order = 8 if var <= 4.0 else (16 if var <= 16.0 else 32)
+        # Gauss-Legendre on each piece, of the order its exponent's variation asks for
+        var = e_end - e_s
+        i1p = np.zeros(len(pa))
+        i2p = np.zeros((len(pa), 3))
+        for order, sel in ((8, var <= 4.0), (16, (var > 4.0) & (var <= 16.0)), (32, ~(var <= 16.0))):
+            q = np.nonzero(sel)[0]
+            if len(q):
+                i1p[q], i2p[q] = self._nodes(order, pa[q], pb[q], plen[q], a_a[q], a_b[q], c_a[q],
+                                             c_b[q], tau_s[q], sg[q], s0[r[q]])
+        i1 = np.bincount(r, weights=i1p, minlength=n)
+        i2 = np.stack([np.bincount(r, weights=i2p[:, c], minlength=n) for c in range(3)], axis=1)
+        if fog is not None and fog["type"] == "linear" and not fog["end"] > fog["start"]:
+            a = fog["start"]
+            hit = (s0 <= a) & (a < s1)
+            if np.any(hit):
+                idx = np.nonzero(hit)[0]
+                tl = np.exp(-self._layer_tau(oz[idx], dz[idx], np.full(len(idx), a))) if self.has_layers else 1.0
+                i2[idx] += (tl * np.exp(-sigma[idx] * (a - s0[idx])))[:, None] * fog["color"]
+        return i1, i2
+
+    def _nodes(self, order, pa, pb, plen, a_a, a_b, c_a, c_b, tau_s, sg, s0):
+        """Gauss-Legendre of the given order over pieces [pa, pb] (of uncut length plen):
+        (I1 (m,), I2 (m, 3)) of the pieces."""
+        fog = self.fog
         x, w = _GL[order]
         half = 0.5 * (pb - pa)
         sn = (0.5 * (pa + pb))[:, None] + half[:, None] * x[None, :]        # (m, order)
@@ -309,20 +414,11 @@ class Atmosphere:
         tau_n = tau_s[:, None] + 0.5 * (sn - pa[:, None]) * (a_a[:, None] + an)
         ff = self._fog_f(sn)
         rate = self._fog_rate(sn, ff)
-        att = np.exp(-tau_n - sg[:, None] * (sn - s0[r][:, None]))               # T_layers * cloud
+        att = np.exp(-tau_n - sg[:, None] * (sn - s0[:, None]))               # T_layers * cloud
         w1 = ff * att
         i1p = half * (w1 @ w)
         src = (w1 * an)[..., None] * cn
         if fog is not None:
             src = src + (rate * att)[..., None] * fog["color"]
         i2p = half[:, None] * np.einsum("mok,o->mk", src, w)
-        i1 = np.bincount(r, weights=i1p, minlength=n)
-        i2 = np.stack([np.bincount(r, weights=i2p[:, c], minlength=n) for c in range(3)], axis=1)
-        if fog is not None and fog["type"] == "linear" and not fog["end"] > fog["start"]:
-            a = fog["start"]
-            hit = (s0 <= a) & (a < s1)
-            if np.any(hit):
-                idx = np.nonzero(hit)[0]
-                tl = np.exp(-self._layer_tau(oz[idx], dz[idx], np.full(len(idx), a))) if self.has_layers else 1.0
-                i2[idx] += (tl * np.exp(-sigma[idx] * (a - s0[idx])))[:, None] * fog["color"]
-        return i1, i2
+        return i1p, i2p

@@ -648,10 +648,23 @@ class Film:
             self.rgb[rows] += np.matmul((Tb * w)[:, None, :], j)[:, 0, :]
         else:
             m, C = sigma.shape
-            rr = np.repeat(rows, C)
-            I1, I2 = self._atm_interval(rr, bnd[:, :-1].ravel(), bnd[:, 1:].ravel(), sigma.ravel())
-            self.rgb[rows] += np.einsum("mc,mck->mk", Tb * I1.reshape(m, C), j) \
-                + np.einsum("mc,mck->mk", Tb, I2.reshape(m, C, 3))
+            dl = self.dlen[rows]
+            if self.atm.fog is not None and self.atm.fog["type"] == "exp" and not self.atm.has_layers:
+                ok = np.zeros(m, dtype=bool)       # closed form: exact and cheap
+            else:
+                # steps far shorter than the atmosphere's scales (Atmosphere.steps)
+                I1, I2, ok = self.atm.steps(self.origins[rows], self.udirs[rows],
+                                            bnd * dl[:, None], sigma)
+            if not np.all(ok):
+                ex = np.nonzero(~ok)[0]
+                rr = np.repeat(rows[ex], C)
+                e1, e2 = self._atm_interval(rr, bnd[ex, :-1].ravel(), bnd[ex, 1:].ravel(),
+                                            sigma[ex].ravel())
+                if not np.any(ok):
+                    I1, I2 = e1.reshape(m, C), e2.reshape(m, C, 3)
+                else:
+                    I1[ex], I2[ex] = e1.reshape(len(ex), C), e2.reshape(len(ex), C, 3)
+            self.rgb[rows] += np.einsum("mc,mck->mk", Tb * I1, j) + np.einsum("mc,mck->mk", Tb, I2)
             self.t_done[rows] = np.maximum(self.t_done[rows], bnd[:, -1])
         Ta = Tb * np.exp(-tau)
         cr = (Tb >= 0.5) & (Ta < 0.5)
