@@ -906,13 +906,13 @@ class _Renderer:
         else:
             alb = obj.albedo.astype(f32)
         if self.rig is not None:
-            li, lc = np.nonzero(sg > 0)
+            lit = np.flatnonzero(sg > 0)
             S = np.zeros((m, C, 3), dtype=f32)
-            S[li, lc] = self.rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
-                                                rows[li], tl[li, lc], *obj.phase,
-                                                cache=ctx.setdefault("light_cache", {}))
+            S.reshape(-1, 3)[lit] = self.rig.inscatter_rays(
+                ctx["origins"], ctx["dirs"], ctx["film"].udirs, np.take(rows, lit // C),
+                np.take(tl, lit), *obj.phase, cache=ctx.setdefault("light_cache", {}))
             L = bnd[:, 1:] - bnd[:, :-1]
-            tau = sg * L * np.take(ctx["dlen"], rows)[:, None]
+            tau = sg * (L * np.take(ctx["dlen"], rows)[:, None]).astype(f32)
             # the light decays fast across the steps of a dense medium: the midpoint sample is
             # corrected as if it decayed exponentially across the step, at the rate between
             # neighbouring samples (or toward a second sample at the end of the step's medium
@@ -920,11 +920,12 @@ class _Renderer:
             # error (tau^2 / 24 relative, times the ray's transmittance) could reach a quarter of
             # the tolerance
             need = np.nonzero((tau * tau).max(axis=1) * ctx["film"].T[rows] > 6.0 * st.tol)[0] \
-                if C > 1 and len(li) else []
+                if C > 1 and len(lit) else []
             if len(need):
                 tn = tl[need]
                 Lin = L[need] if span_in is None else L[need] * span_in[need]
-                q = S[need].sum(axis=2)
+                Sn = S[need]
+                q = Sn.sum(axis=2)
                 rate, cnt = zscan.decay_rates(tn, q)
                 li2, lc2 = np.nonzero((q > 0) & (cnt == 0) & (Lin > 0))
                 if len(li2):
@@ -936,7 +937,8 @@ class _Renderer:
                     with np.errstate(divide="ignore", invalid="ignore"):
                         r2 = np.log(q[li2, lc2] / q2) / half
                     rate[li2, lc2] = np.where(np.isfinite(r2), r2, 0.0)
-                S[need] *= zscan.decay_factor(rate * Lin, tau[need])[..., None]
+                Sn *= zscan.decay_factor(rate * Lin, tau[need])[..., None]
+                S[need] = Sn
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
             ji = alb * (sg[..., None] * st.ambient.astype(f32))

@@ -26,17 +26,16 @@ MAX_ELEMS = 1 << 21        # cap on pieces x perturbations evaluated at once
 
 def _phi1(tau):
     """(1 - exp(-tau)) / tau, stable, 1 at tau = 0."""
-    out = np.ones_like(tau)
-    m = tau > 1e-12
-    out[m] = -np.expm1(-tau[m]) / tau[m]
-    return out
+    big = tau > 1e-12
+    ts = np.where(big, tau, 1.0)
+    return np.where(big, -np.expm1(-ts) / ts, 1.0)
 
 
-def _phi1_any(x):
-    """(1 - exp(-x)) / x for x of any sign, 1 at 0 (dtype of x)."""
-    small = np.abs(x) < 1e-4
-    xs = np.where(small, 1.0, x).astype(x.dtype)
-    return np.where(small, 1.0 - 0.5 * x, -np.expm1(-xs) / xs).astype(x.dtype)
+def _sinhc(y):
+    """sinh(y) / y (float32 for float32 y), 1 at 0."""
+    small = np.abs(y) < 1e-3
+    ys = np.where(small, y.dtype.type(1.0), y)
+    return np.where(small, y.dtype.type(1.0) + y * y * y.dtype.type(1.0 / 6.0), np.sinh(ys) / ys)
 
 
 def decay_rates(pos, q):
@@ -67,11 +66,12 @@ def decay_factor(beta, tau):
     """For a source sampled at a step's midpoint that decays as exp(-beta (x - 1/2)) across it
     (x in [0, 1]; beta clamped to |beta| <= 4): its exact integral against the step's
     transmittance exp(-tau x), relative to the midpoint value's, exp(beta/2) phi1(tau + beta) /
-    phi1(tau) (float32)."""
+    phi1(tau) (float32).  With phi1(x) = e^(-x/2) sinhc(x/2) that is sinhc((tau + beta)/2) /
+    sinhc(tau/2), sinhc(y) = sinh(y)/y."""
     f32 = np.float32
     beta = np.clip(np.asarray(beta, dtype=f32), f32(-4.0), f32(4.0))
     tau = np.asarray(tau, dtype=f32)
-    return np.exp(f32(0.5) * beta) * _phi1_any(tau + beta) / _phi1_any(tau)
+    return _sinhc(f32(0.5) * (tau + beta)) / _sinhc(f32(0.5) * tau)
 
 
 class RayCoefficients:
@@ -642,10 +642,13 @@ class Film:
         tau = sigma * L
         ctau = np.cumsum(tau, axis=1)
         T0 = self.T[rows]
-        Tb = T0[:, None] * np.exp(-(ctau - tau))
+        Ta = T0[:, None] * np.exp(-ctau)          # after each step, and before it:
+        Tb = np.empty_like(Ta)
+        Tb[:, 0] = T0
+        Tb[:, 1:] = Ta[:, :-1]
         if self.atm is None:
-            w = L * _phi1(tau)
-            self.rgb[rows] += np.matmul((Tb * w)[:, None, :], j)[:, 0, :]
+            wt = (Tb * (L * _phi1(tau))).astype(np.float32)     # j is float32
+            self.rgb[rows] += np.matmul(wt[:, None, :], j)[:, 0, :]
         else:
             m, C = sigma.shape
             dl = self.dlen[rows]
@@ -666,7 +669,6 @@ class Film:
                     I1[ex], I2[ex] = e1.reshape(len(ex), C), e2.reshape(len(ex), C, 3)
             self.rgb[rows] += np.einsum("mc,mck->mk", Tb * I1, j) + np.einsum("mc,mck->mk", Tb, I2)
             self.t_done[rows] = np.maximum(self.t_done[rows], bnd[:, -1])
-        Ta = Tb * np.exp(-tau)
         cr = (Tb >= 0.5) & (Ta < 0.5)
         if np.any(cr):
             first = np.argmax(cr, axis=1)
@@ -677,4 +679,4 @@ class Film:
             with np.errstate(divide="ignore"):
                 dz = np.log(Tb[ri, c] / 0.5) / (s_c * self.dlen[rows[ri]])
             self.depth[rows[ri]] = bnd[ri, c] + dz
-        self.T[rows] = T0 * np.exp(-ctau[:, -1])
+        self.T[rows] = Ta[:, -1]
