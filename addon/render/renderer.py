@@ -713,6 +713,14 @@ class _Renderer:
         air = np.ones(n, dtype=bool)          # the ray's last pass met no medium
         skip_spans = max((coeffs[oi].K for oi in vids), default=0) >= SKIP_MIN_PERTURBATIONS
         t_stop, dlen, jit = ctx["t_stop"], ctx["dlen"], ctx["jit"]
+        # each ray marches only within the hull of where its objects' media can be (their clip
+        # boxes and the chords of their base quadrics and bulges, RayCoefficients): the leaf
+        # cells are a tile's pixels wide, and at a cloud's silhouette most of a tile's rays
+        # would step through nothing
+        ray_lo = np.min([coeffs[oi].clip0 for oi in vids], axis=0)
+        ray_hi = np.max([coeffs[oi].clip1 for oi in vids], axis=0)
+        ptr[ray_hi <= ray_lo] = end[ray_hi <= ray_lo]
+        t_stop = np.minimum(t_stop, ray_hi)
         C = STEPS_PER_PASS
         steps_c = np.arange(C + 1, dtype=np.float64)
         while True:
@@ -721,7 +729,7 @@ class _Renderer:
             if len(rows) == 0:
                 break
             e = ptr[rows]
-            a = np.maximum(t_cur[rows], e_t0[e])
+            a = np.maximum(np.maximum(t_cur[rows], e_t0[e]), ray_lo[rows])
             b = np.minimum(e_t1[e], t_stop[rows])
             ex = a >= b
             if np.any(ex):
@@ -785,7 +793,7 @@ class _Renderer:
             # a cell is a fraction of a step; a ray running on from a touching interval keeps
             # its phase); samples stay at step midpoints, so the quadrature keeps its second
             # order
-            first = np.where(t_cur[rows] < e_t0[e], np.maximum(jit[rows], 0.02), 1.0) * h_t
+            first = np.where(t_cur[rows] < a, np.maximum(jit[rows], 0.02), 1.0) * h_t
             e_end, b_end = e, b
             full_rows = e_full[e]
             if np.any(nxt[e] >= 0):

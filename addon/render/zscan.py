@@ -25,17 +25,26 @@ MAX_ELEMS = 1 << 21        # cap on pieces x perturbations evaluated at once
 
 
 def _phi1(tau):
-    """(1 - exp(-tau)) / tau, stable, 1 at tau = 0."""
-    big = tau > 1e-12
+    """(1 - exp(-tau)) / tau, stable, 1 at tau = 0 (float64; numpy's exp is several times faster
+    than its expm1: the series below 1e-3, where the subtraction would lose digits, is good to
+    tau^3 / 24 < 5e-11)."""
+    big = tau > 1e-3
     ts = np.where(big, tau, 1.0)
-    return np.where(big, -np.expm1(-ts) / ts, 1.0)
+    return np.where(big, (1.0 - np.exp(-ts)) / ts, 1.0 - tau * (0.5 - tau / 6.0))
 
 
 def _sinhc(y):
-    """sinh(y) / y (float32 for float32 y), 1 at 0."""
-    small = np.abs(y) < 1e-3
-    ys = np.where(small, y.dtype.type(1.0), y)
-    return np.where(small, y.dtype.type(1.0) + y * y * y.dtype.type(1.0 / 6.0), np.sinh(ys) / ys)
+    """sinh(y) / y (float32 for float32 y), 1 at 0.  From one exp (numpy's float32 sinh is ~14x
+    slower than its exp); below |y| = 0.3, where e^y - e^-y would lose digits, the series to
+    y^6 (error < y^8 / 362880 < 2e-10)."""
+    c = y.dtype.type
+    one = c(1.0)
+    small = np.abs(y) < c(0.3)
+    ys = np.where(small, one, y)
+    e = np.exp(ys)
+    y2 = y * y
+    series = one + y2 * (c(1.0 / 6.0) + y2 * (c(1.0 / 120.0) + y2 * c(1.0 / 5040.0)))
+    return np.where(small, series, (e - one / e) / (c(2.0) * ys))
 
 
 def decay_rates(pos, q):
@@ -72,6 +81,29 @@ def decay_factor(beta, tau):
     beta = np.clip(np.asarray(beta, dtype=f32), f32(-4.0), f32(4.0))
     tau = np.asarray(tau, dtype=f32)
     return _sinhc(f32(0.5) * (tau + beta)) / _sinhc(f32(0.5) * tau)
+
+
+def _chord(a, b, c):
+    """Where a u^2 + b u + c <= 0 along each ray, as a hull [lo, hi] (lo > hi: nowhere;
+    infinite ends where the set is unbounded)."""
+    n = len(a)
+    lo = np.full(n, -np.inf)
+    hi = np.full(n, np.inf)
+    disc = b * b - 4.0 * a * c
+    pos = a > 0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        # the root pair without cancellation: q = -(b + sign(b) sq) / 2, roots q/a and c/q
+        q = -0.5 * (b + np.where(b >= 0, sq, -sq))
+        r1 = q / a
+        r2 = np.where(q != 0, c / q, r1)
+    meet = pos & (disc >= 0)
+    lo = np.where(meet, np.minimum(r1, r2), lo)
+    hi = np.where(meet, np.maximum(r1, r2), hi)
+    none = (pos & (disc < 0)) | ((a == 0) & (b == 0) & (c > 0))
+    lo = np.where(none, np.inf, lo)
+    hi = np.where(none, -np.inf, hi)
+    return lo, hi
 
 
 class RayCoefficients:
@@ -116,6 +148,10 @@ class RayCoefficients:
         perts = np.asarray(perts, dtype=np.int64)
         self.K = 0
         self.A = self.B = self.C = self.amp = None
+        # the hull of where F <= 0 can be along each ray, in u: F > 0 wherever the base quadric
+        # is positive and no bulge (negative amplitude) is live, so {F <= 0} lies in the base's
+        # chord united with the bulges' chords (unbounded where a quadric's is)
+        hull_lo, hull_hi = _chord(a[:, 0], b[:, 0], c[:, 0])
         if len(perts):
             u_lo = (np.full(n, -np.inf) if t_lo is None else t_lo - self.tm)
             u_hi = (np.full(n, np.inf) if t_hi is None else t_hi - self.tm)
@@ -136,7 +172,17 @@ class RayCoefficients:
                 touch = np.where(A < 0, (disc > 0) & (hi_r > u_lo[sl, None]) & (lo_r < u_hi[sl, None]),
                                  ~((A == 0) & (B == 0) & (C <= 0)))
                 touch &= amp != 0
+                bulge = touch & (amp < 0)
+                bounded = A < 0
+                lo_b = np.where(bulge, np.where(bounded, lo_r, -np.inf), np.inf).min(axis=1)
+                hi_b = np.where(bulge, np.where(bounded, hi_r, np.inf), -np.inf).max(axis=1)
+                hull_lo[sl] = np.minimum(hull_lo[sl], lo_b)
+                hull_hi[sl] = np.maximum(hull_hi[sl], hi_b)
                 k = int(touch.sum(axis=1).max()) if touch.size else 0
+                if k == A.shape[1]:
+                    # some ray keeps them all: no compaction, the others' amplitudes zeroed
+                    parts.append((A, B, C, np.where(touch, amp, 0.0), k))
+                    continue
                 idx = np.argsort(~touch, axis=1, kind="stable")[:, :k]
                 keep = np.take_along_axis(touch, idx, 1)
                 parts.append((np.take_along_axis(A, idx, 1), np.take_along_axis(B, idx, 1),
@@ -170,6 +216,13 @@ class RayCoefficients:
         else:
             self.clip0 = np.full(n, -np.inf)
             self.clip1 = np.full(n, np.inf)
+        # a hair wider than the roots (their round-off), then in t
+        pad = 1e-9 * (1.0 + np.abs(hull_lo) + np.abs(hull_hi))
+        with np.errstate(invalid="ignore"):
+            self.clip0 = np.maximum(self.clip0, np.where(np.isfinite(pad), hull_lo - pad, hull_lo)
+                                    + self.tm)
+            self.clip1 = np.minimum(self.clip1, np.where(np.isfinite(pad), hull_hi + pad, hull_hi)
+                                    + self.tm)
 
     @staticmethod
     def assemble(n, parts):
