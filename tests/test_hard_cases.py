@@ -776,18 +776,19 @@ def bulge_truth():
     return truth
 
 
-BULGE_MISS = ("known limit (issue 5): the soft-band step is set from the 90th percentile of "
-              "|grad F| over the whole object; these bulges' steepest bands are thinner, and the "
-              "error is ~4.4x the tolerance at every level (per-ray band-aware steps needed)")
+BULGE_MISS = ("known limit (issue 5): steps with too sharp a soft-edge change are sub-sampled "
+              "(renderer._refine_soft_edge) and that met the tolerance at 1e-2 (0.94 %; 2.9 % "
+              "without), but finer levels stay 1.2-1.7x above it (0.17 % at 1e-3, 0.012 % at "
+              "1e-4): bands thinner than a step whose neighbours both miss them go unseen")
 
 
-@pytest.mark.parametrize("tol", tol_params({t: BULGE_MISS for t in TOLS}))
+@pytest.mark.parametrize("tol", tol_params({t: BULGE_MISS for t in TOLS[1:]}))
 def test_many_small_bulges_converge_to_brute_force(tol):
     """80 small bulges (radius 0.15-0.3, amplitude -3) on a soft core (edge 0.3, sigma 3).
     Truth: brute-force midpoint march, 5000 steps per ray over a sphere of radius 1.7 enclosing
     every bulge (20000 steps agree to 3e-6).  Bound (check_level): relative RMSE <= tolerance,
-    non-increasing, max |alpha error| <= 1e-2 at tolerance <= 1e-3.  Known to miss (xfail,
-    strict): 4.4 % at 1e-2, 0.46 % at 1e-3."""
+    non-increasing, max |alpha error| <= 1e-2 at tolerance <= 1e-3.  Met at 1e-2; known to miss
+    at 1e-3 and 1e-4 (xfail, strict)."""
     scene = make_scene([_bulge_cloud()], BULGE_CAM)
     check_level(scene, bulge_truth(), tol, max_bound=1e-2, mode="marched")
 

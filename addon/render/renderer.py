@@ -713,6 +713,7 @@ class _Renderer:
         air = np.ones(n, dtype=bool)          # the ray's last pass met no medium
         skip_spans = max((coeffs[oi].K for oi in vids), default=0) >= SKIP_MIN_PERTURBATIONS
         t_stop, dlen, jit = ctx["t_stop"], ctx["dlen"], ctx["jit"]
+        ctx["sharp"] = np.zeros(n, dtype=bool)
         # each ray marches only within the hull of where its objects' media can be (their clip
         # boxes and the chords of their base quadrics and bulges, RayCoefficients): the leaf
         # cells are a tile's pixels wide, and at a cloud's silhouette most of a tile's rays
@@ -740,6 +741,8 @@ class _Renderer:
             # steps grow as the ray's transmittance falls (what lies behind counts less):
             # x clip(T^-1/2, 1, 4)
             grow = np.clip(film.T[rows] ** -0.5, 1.0, 4.0) if self.adaptive_steps else 1.0
+            if self.adaptive_steps:
+                grow = np.where(ctx["sharp"][rows], 1.0, grow)
             h_w = e_h[e] * grow
             # where the cell's extinction bound caps the step: F's bounds over the pass's span of
             # the ray show how much extinction the span can hold
@@ -847,6 +850,48 @@ class _Renderer:
                 full_rows[adv] &= e_full[en]
         return bnd, ecur, bcur, full_rows
 
+    def _refine_soft_edge(self, obj, rc, rows, tm, bnd, s, ctx):
+        """Steps whose soft-edge factor s changes too sharply for their midpoint sample (a band
+        thinner than the step: small steep bulges) get the mean of n sub-step samples instead
+        (s is updated in place).
+
+        The midpoint rule errs on a step by about L^2 s''/24; s'' is estimated from the second
+        difference of the neighbouring samples (one-sided at a pass's ends), and a step whose
+        optical-depth error sigma0 L |d2 s| / 24, times the ray's transmittance, exceeds an
+        eighth of the tolerance is sampled at n = ceil(sqrt(that / (tol / 8))) points (2..8),
+        the midpoint rule's error falling as 1/n^2."""
+        m, C = s.shape
+        f32 = np.float32
+        L = (bnd[:, 1:] - bnd[:, :-1]) * np.take(ctx["dlen"], rows)[:, None]
+        d2 = np.zeros((m, C), dtype=f32)
+        d2[:, 1:-1] = np.abs(s[:, :-2] - 2 * s[:, 1:-1] + s[:, 2:])
+        d2[:, 0] = np.abs(s[:, 1] - s[:, 0])
+        d2[:, -1] = np.abs(s[:, -1] - s[:, -2])
+        T = ctx["film"].T[rows][:, None]
+        err = obj.sigma0 * _texture_max(obj) * L * d2 * (T / 24.0)
+        budget = self.st.tol / 8.0
+        flag = (err > budget) & (L > 0)
+        # a ray that met features three or more sub-steps thin keeps its steps from growing
+        # as its transmittance falls (grown steps would pass between such features unseen)
+        if "sharp" in ctx:
+            ctx["sharp"][rows[np.any(err > 4.0 * budget, axis=1)]] = True
+        ri, ci = np.nonzero(flag)
+        if len(ri) == 0:
+            return
+        n = np.clip(np.ceil(np.sqrt(err[ri, ci] / budget)), 2, 8).astype(np.int64)
+        N = int(n.max())
+        # sub-step midpoints (k + 1/2) / n of each flagged step, padded to N with repeats of
+        # the last one (weight 0)
+        k = np.arange(N)[None, :]
+        valid = k < n[:, None]
+        x = (np.minimum(k, n[:, None] - 1) + 0.5) / n[:, None]
+        b0, b1 = bnd[ri, ci], bnd[ri, ci + 1]
+        u = b0[:, None] + x * (b1 - b0)[:, None] - tm[ri]
+        Fv = rc.value32(rows[ri], u)
+        self.stats["samples"] += int(valid.sum())
+        sub = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0) * valid
+        s[ri, ci] = sub.sum(axis=1) / n
+
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
         """Extinction and source of one volume at the steps of rows: added into sigma, j
         (float32: sampling errors are far above its round-off)."""
@@ -862,8 +907,11 @@ class _Renderer:
             tm = rc.tm[pr][:, None]
             if obj.edge > 0:
                 Fv = rc.value32(pr, ts[part] - tm)
-                s[part] = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0)
+                sp = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0)
                 self.stats["samples"] += Fv.size
+                if C > 2:
+                    self._refine_soft_edge(obj, rc, pr, tm, bnd[part], sp, ctx)
+                s[part] = sp
             else:
                 # hard edge: the inside part of every step, found as in the exact Z-scan (interval
                 # refinement along the ray, bracketed roots), so that inside stretches shorter
