@@ -193,6 +193,21 @@ def _shadow_feature(volumes):
     return feat
 
 
+def _meets_box(obj, origins, dirs):
+    """Which rays meet the object's box (object space; undecidable cases count as meeting)."""
+    Minv = obj.Minv
+    o = origins @ Minv[:3, :3].T + Minv[:3, 3]
+    d = dirs @ Minv[:3, :3].T
+    lo, hi = obj.box
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ta = (lo - o) / d
+        tb = (hi - o) / d
+        inside = (o >= lo) & (o <= hi)
+        tn = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb)).max(axis=1)
+        tf = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb)).min(axis=1)
+        return ~((tf < tn) | (tf < 0))
+
+
 def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
     """Rays of a list of leaf tiles: for each tile its pixels (cropped) x samples.
 
@@ -468,6 +483,9 @@ class _Renderer:
         tl = np.unique(self.tile_of_leaf[L.pair_cell[op]]) - ctx["tile0"]
         if len(perts) <= 48 or len(tl) < 2:
             rows = _ranges(ctx["rstart"][tl], ctx["rstart"][tl] + ctx["rcount"][tl])
+            # only the rays that meet the object's box (a tile's cells hold it somewhere in the
+            # tile's frustum, not on every ray)
+            rows = rows[_meets_box(obj, ctx["origins"][rows], ctx["dirs"][rows])]
             return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts, rows=rows)
         # many perturbations: each tile's rays get only the perturbations live in its cells
         ttile = self.tile_of_leaf[L.pair_cell[L.trip_pair[tsel]]] - ctx["tile0"]

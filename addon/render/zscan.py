@@ -128,7 +128,9 @@ class RayCoefficients:
                 if v is None:
                     setattr(self, name, None)
                     continue
-                out = np.zeros((full_n,) + v.shape[1:], dtype=v.dtype)
+                # rays without coefficients: F = 0, and nowhere to march (empty clip range)
+                fill = {"clip0": np.inf, "clip1": -np.inf}.get(name, 0)
+                out = np.full((full_n,) + v.shape[1:], fill, dtype=v.dtype)
                 out[rows] = v
                 setattr(self, name, out)
             self.K = sub.K
