@@ -126,20 +126,19 @@ class CompiledObject:
             box = quadric_box(self.coef)
             if box is None:        # the base is empty: only bulges can make an inside
                 box = (np.full(3, np.inf), np.full(3, -np.inf))
-            for k in np.nonzero(self.amp < 0)[0]:
-                nb = None
-                if _positive_definite(-self.pcoef[k]):
-                    nb = quadric_box(-self.pcoef[k])
-                if nb is None and not _positive_definite(-self.pcoef[k]):
-                    if self.bounds is None:
-                        raise SceneError(
-                            f"{path}.bounds",
-                            f"required: perturbations[{k}] bulges outwards with an unbounded "
-                            "support, so the object has no finite extent without a clip box")
-                    box = None
-                    break
-                if nb is not None:
-                    box = (np.minimum(box[0], nb[0]), np.maximum(box[1], nb[1]))
+            slo, shi, bounded_support = self._support_boxes()
+            bulges = np.nonzero(self.amp < 0)[0]
+            open_ = bulges[~bounded_support[bulges]]
+            if len(open_):
+                if self.bounds is None:
+                    raise SceneError(
+                        f"{path}.bounds",
+                        f"required: perturbations[{open_[0]}] bulges outwards with an unbounded "
+                        "support, so the object has no finite extent without a clip box")
+                box = None
+            elif len(bulges):
+                box = (np.minimum(box[0], slo[bulges].min(axis=0)),
+                       np.maximum(box[1], shi[bulges].max(axis=0)))
         if self.bounds is not None:
             if box is None:
                 box = self.bounds
@@ -187,19 +186,29 @@ class CompiledObject:
     BRICKS = 6            # bricks per axis of the object's box, for perturbation pruning
 
     def _support_boxes(self):
-        """Object-space boxes of the perturbations' supports (Q_i > 0); unbounded ones span
-        everything."""
+        """Object-space boxes of the perturbations' supports (Q_i > 0) and whether each is
+        bounded; unbounded ones span everything, empty ones nothing (lo = inf, hi = -inf)."""
         if not hasattr(self, "_sboxes"):
+            bounded = np.zeros(self.npert, dtype=bool)
             lo = np.full((self.npert, 3), -np.inf)
             hi = np.full((self.npert, 3), np.inf)
-            for k in range(self.npert):
-                if _positive_definite(-self.pcoef[k]):
-                    b = quadric_box(-self.pcoef[k])
-                    if b is None:               # empty support: never contributes
-                        lo[k], hi[k] = np.inf, -np.inf
-                    else:
-                        lo[k], hi[k] = b
-            self._sboxes = (lo, hi)
+            if self.npert:
+                # quadric_box of every -Q_i with a positive definite matrix, at once
+                A, b, c = qd.matrix_parts(-self.pcoef)
+                lam = np.linalg.eigvalsh(A)
+                bounded = lam.min(axis=1) > 1e-12 * np.maximum(np.abs(lam).max(axis=1), 1e-300)
+                pd = np.nonzero(bounded)[0]
+                if len(pd):
+                    Ainv = np.linalg.inv(A[pd])
+                    bp = b[pd]
+                    x0 = -0.5 * np.einsum("kij,kj->ki", Ainv, bp)
+                    kk = c[pd] - 0.25 * np.einsum("ki,kij,kj->k", bp, Ainv, bp)
+                    diag = np.einsum("kii->ki", Ainv)
+                    half = np.sqrt(np.maximum(-kk[:, None] * diag, 0.0)) * (1 + 1e-9) + 1e-300
+                    empty = kk > 0                  # empty support: never contributes
+                    lo[pd] = np.where(empty[:, None], np.inf, x0 - half)
+                    hi[pd] = np.where(empty[:, None], -np.inf, x0 + half)
+            self._sboxes = (lo, hi, bounded)
         return self._sboxes
 
     def _brick_lists(self):
@@ -209,7 +218,7 @@ class CompiledObject:
             nb = self.BRICKS
             lo, hi = self.box
             size = np.maximum(hi - lo, 1e-300) / nb
-            slo, shi = self._support_boxes()
+            slo, shi, _ = self._support_boxes()
             i0 = np.clip(np.floor((slo - lo) / size), 0, nb - 1).astype(np.int64)
             i1 = np.clip(np.floor((shi - lo) / size), 0, nb - 1).astype(np.int64)
             lists = [[] for _ in range(nb ** 3)]
@@ -254,8 +263,13 @@ class CompiledObject:
         g = qd.gradient(self.coef, p)
         if self.npert:
             q = np.maximum(qd.evaluate(self.pcoef, p), 0.0)     # (n, K)
-            for k in np.nonzero(np.any(q > 0, axis=0))[0]:
-                g = g + (3 * self.amp[k] * q[:, k] ** 2)[:, None] * qd.gradient(self.pcoef[k], p)
+            live = np.nonzero(np.any(q > 0, axis=0))[0]
+            if len(live):
+                # sum_k 3 amp_k q_k^2 grad Q_k, grad Q_k = 2 A_k p + b_k, as two products
+                w = 3.0 * self.amp[live] * q[:, live] ** 2           # (n, k)
+                A, b, _ = qd.matrix_parts(self.pcoef[live])
+                WA = (w @ A.reshape(len(live), 9)).reshape(-1, 3, 3)
+                g = g + 2.0 * np.einsum("nij,nj->ni", WA, p) + w @ b
         return g
 
     def texture_value(self, p):

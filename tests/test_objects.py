@@ -1,0 +1,57 @@
+"""Compiled objects: F's gradient and the perturbations' support boxes against direct checks."""
+
+import numpy as np
+
+from fclouds import scene as sc
+from fclouds.objects import compile_scene
+
+
+def _object(perts, radii=(1.0, 0.8, 0.6)):
+    data = {"format": "functional-clouds", "version": 1,
+            "camera": {"type": "perspective", "fov_y_deg": 40, "width": 8, "height": 8,
+                       "matrix_world": [[1, 0, 0, 0], [0, 0, -1, -5], [0, 1, 0, 0], [0, 0, 0, 1]]},
+            "objects": [{"primitive": {"type": "ellipsoid", "radii": list(radii)},
+                         "perturbations": perts,
+                         "material": {"type": "volume", "density": 1.0}}]}
+    return compile_scene(sc.validate(data)).objects[0]
+
+
+def _perts(n, seed=3):
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(n):
+        out.append({"center": rng.uniform(-1, 1, 3).tolist(),
+                    "radii": rng.uniform(0.1, 0.5, 3).tolist(),
+                    "amplitude": float(rng.choice([-1.0, 1.0]) * rng.uniform(0.2, 3.0))})
+    return out
+
+
+def test_gradient_matches_central_differences():
+    obj = _object(_perts(40))
+    rng = np.random.default_rng(1)
+    p = rng.uniform(obj.box[0], obj.box[1], (400, 3))
+    h = 1e-6
+    fd = np.stack([(obj.F(p + h * e) - obj.F(p - h * e)) / (2 * h) for e in np.eye(3)], axis=1)
+    g = obj.gradient(p)
+    np.testing.assert_allclose(g, fd, rtol=1e-5, atol=1e-5 * np.abs(fd).max())
+
+
+def test_support_boxes_hold_every_point_of_each_support():
+    """Each perturbation's support is the ellipsoid of its centre and radii: its box is centre
+    +- radii (analytic), and points sampled around it where Q_i > 0 all lie in the box."""
+    perts = _perts(25)
+    obj = _object(perts)
+    lo, hi, bounded = obj._support_boxes()
+    assert bounded.all()
+    rng = np.random.default_rng(2)
+    for k, pt in enumerate(perts):
+        c, r = np.array(pt["center"]), np.array(pt["radii"])
+        p = c + rng.uniform(-1.5, 1.5, (40000, 3)) * r
+        q = obj.pcoef[k, :6] @ np.stack([p[:, 0] ** 2, p[:, 1] ** 2, p[:, 2] ** 2, p[:, 0] * p[:, 1],
+                                         p[:, 0] * p[:, 2], p[:, 1] * p[:, 2]]) \
+            + p @ obj.pcoef[k, 6:9] + obj.pcoef[k, 9]
+        inside = p[q > 0]
+        assert np.all(inside >= lo[k]) and np.all(inside <= hi[k])
+        assert len(inside) > 1000
+        np.testing.assert_allclose(lo[k], c - r, rtol=1e-8, atol=1e-8)
+        np.testing.assert_allclose(hi[k], c + r, rtol=1e-8, atol=1e-8)
