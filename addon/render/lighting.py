@@ -846,7 +846,10 @@ class LightRig:
                     taus = [(1.0, np.zeros(m))]
                 acc = np.zeros(m, dtype=np.float32)
                 for ka, kb, kc in self.octaves:
-                    ph = np.take(phase(cos, kc * g, kc * g2, blend), r).astype(np.float32)
+                    pk = ("phase", id(e), kc * g, kc * g2, blend)      # per ray, for the batch
+                    if pk not in cache:
+                        cache[pk] = phase(cos, kc * g, kc * g2, blend).astype(np.float32)
+                    ph = np.take(cache[pk], r)
                     T = sum(np.float32(w) * np.exp(np.float32(-ka) * np.asarray(tt, dtype=np.float32))
                             for w, tt in taus)
                     acc += np.float32(kb) * ph * T

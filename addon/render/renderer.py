@@ -896,19 +896,24 @@ class _Renderer:
         ri, ci = np.nonzero(flag)
         if len(ri) == 0:
             return
-        n = np.clip(np.ceil(np.sqrt(err[ri, ci] / budget)), 2, 8).astype(np.int64)
-        N = int(n.max())
-        # sub-step midpoints (k + 1/2) / n of each flagged step, padded to N with repeats of
-        # the last one (weight 0)
-        k = np.arange(N)[None, :]
-        valid = k < n[:, None]
-        x = (np.minimum(k, n[:, None] - 1) + 0.5) / n[:, None]
-        b0, b1 = bnd[ri, ci], bnd[ri, ci + 1]
-        u = b0[:, None] + x * (b1 - b0)[:, None] - tm[ri]
-        Fv = rc.value32(rows[ri], u)
-        self.stats["samples"] += int(valid.sum())
-        sub = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0) * valid
-        s[ri, ci] = sub.sum(axis=1) / n
+        n_all = np.clip(np.ceil(np.sqrt(err[ri, ci] / budget)), 2, 8).astype(np.int64)
+        # sub-step midpoints (k + 1/2) / n of each flagged step, in groups padded to the group's
+        # largest n with repeats of the last one (weight 0)
+        for lo_n, hi_n in ((2, 2), (3, 4), (5, 8)):
+            g = np.nonzero((n_all >= lo_n) & (n_all <= hi_n))[0]
+            if len(g) == 0:
+                continue
+            gr, gc, n = ri[g], ci[g], n_all[g]
+            N = int(n.max())
+            k = np.arange(N)[None, :]
+            valid = k < n[:, None]
+            x = (np.minimum(k, n[:, None] - 1) + 0.5) / n[:, None]
+            b0, b1 = bnd[gr, gc], bnd[gr, gc + 1]
+            u = b0[:, None] + x * (b1 - b0)[:, None] - tm[gr]
+            Fv = rc.value32(rows[gr], u)
+            self.stats["samples"] += int(valid.sum())
+            sub = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0) * valid
+            s[gr, gc] = sub.sum(axis=1) / n
 
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
         """Extinction and source of one volume at the steps of rows: added into sigma, j
