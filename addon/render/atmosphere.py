@@ -262,9 +262,11 @@ class Atmosphere:
         attenuation at both ends for the layers (exact: linear in altitude inside a layer); the
         in-scatter per unit length and unit transmittance (fog rate -f'/f x fog colour + layer
         attenuation x colour) as linear between its values at both ends (exact for exp and
-        exp2 fog), integrated exactly against the step's exponential.  Rows whose steps cross a layer
-        altitude, the fog's start or the linear fog's end, where the rates jump or kink, or where the transmittance falls to 0 (a step fog), are not covered: ok is
-        False there and the caller integrates them with :meth:`interval`."""
+        exp2 fog), integrated exactly against the step's exponential.  Not covered (ok False,
+        the caller integrates them with :meth:`interval`): rows whose steps cross a layer
+        altitude, the fog's start or the linear fog's end (the rates jump or kink there), where
+        the transmittance falls to 0 (a step fog), or where a step holds a fog optical depth
+        above _STEP_FOG_TAU."""
         o = np.asarray(origins, dtype=np.float64).reshape(-1, 3)
         d = np.asarray(dirs, dtype=np.float64).reshape(-1, 3)
         s = np.asarray(s, dtype=np.float64)
@@ -285,7 +287,8 @@ class Atmosphere:
             za = self._z_at(o[:, 2], d[:, 2], s_a)
             zb = self._z_at(o[:, 2], d[:, 2], s_b)
             lo, hi = np.minimum(za, zb), np.maximum(za, zb)
-            ok &= np.searchsorted(self.alt, lo, side="right") == np.searchsorted(self.alt, hi, side="left")
+            ok &= (np.searchsorted(self.alt, lo, side="right")
+                   == np.searchsorted(self.alt, hi, side="left"))
         with np.errstate(divide="ignore", invalid="ignore"):
             kf = np.where((L > 0) & (fa > 0) & (fb > 0), np.log(fa / np.where(fb > 0, fb, 1.0))
                           / np.where(L > 0, L, 1.0), 0.0)
@@ -334,11 +337,11 @@ class Atmosphere:
         p = self._pieces(oz, dz, s0, s1e, extra)
         pa, pb = p[:, :-1], p[:, 1:]
         if self.has_layers:
-            j, a_a, a_b, c_a, c_b, dp = self._piece_layers(oz, dz, pa, pb)
+            _, a_a, a_b, c_a, c_b, dp = self._piece_layers(oz, dz, pa, pb)
             tau0 = self._layer_tau(oz, dz, s0)
             tau_start = tau0[:, None] + np.cumsum(dp, axis=1) - dp
         else:
-            j = a_a = a_b = dp = np.zeros_like(pa)
+            a_a = a_b = dp = np.zeros_like(pa)
             c_a = c_b = np.zeros(pa.shape + (3,))
             tau_start = np.zeros_like(pa)
         ef0 = self._fog_exponent(s0)
@@ -383,7 +386,8 @@ class Atmosphere:
         var = e_end - e_s
         i1p = np.zeros(len(pa))
         i2p = np.zeros((len(pa), 3))
-        for order, sel in ((8, var <= 4.0), (16, (var > 4.0) & (var <= 16.0)), (32, ~(var <= 16.0))):
+        groups = ((8, var <= 4.0), (16, (var > 4.0) & (var <= 16.0)), (32, ~(var <= 16.0)))
+        for order, sel in groups:
             q = np.nonzero(sel)[0]
             if len(q):
                 i1p[q], i2p[q] = self._nodes(order, pa[q], pb[q], plen[q], a_a[q], a_b[q], c_a[q],
