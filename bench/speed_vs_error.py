@@ -190,9 +190,13 @@ def mem_child(w, h):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
-def redo_memory(quick=False, measure=True):
+def _suffix(quick, tag):
+    return ("_quick" if quick else "") + (f"_{tag}" if tag else "")
+
+
+def redo_memory(quick=False, measure=True, tag=""):
     """Re-measure only the peak memory and rewrite the report from the saved results."""
-    suffix = "_quick" if quick else ""
+    suffix = _suffix(quick, tag)
     data = json.loads((CACHE / f"results{suffix}.json").read_text())
     data["scenes"] = {n: dict(d, speedup={float(k): v for k, v in d["speedup"].items()})
                       for n, d in data["scenes"].items()}
@@ -202,7 +206,8 @@ def redo_memory(quick=False, measure=True):
         data["scaling"]["memory"] = dict(res=f"{mw}x{mh}", **mem_child(mw, mh))
         log(data["scaling"]["memory"])
     (CACHE / f"results{suffix}.json").write_text(json.dumps(data, indent=1, default=str))
-    a = argparse.Namespace(quick=quick, scenes=",".join(scenes.SCENES), no_hd=False, no_scaling=False)
+    a = argparse.Namespace(quick=quick, scenes=",".join(scenes.SCENES), no_hd=False, no_scaling=False,
+                           tag=tag)
     write_report(data, a, cfg, suffix)
 
 
@@ -217,11 +222,13 @@ def main(argv=None):
     ap.add_argument("--memory-only", action="store_true",
                     help="re-measure the peak memory only and rewrite the report from bench/cache/results.json")
     ap.add_argument("--report-only", action="store_true", help="rewrite the report from bench/cache/results.json")
+    ap.add_argument("--tag", default="", help="results in speed_vs_error_TAG.{md,svg} (e.g. a run in "
+                    "another environment: --tag bpy5 with .venv-bpy5/bin/python)")
     a = ap.parse_args(argv)
     if a.report_only:
-        return redo_memory(a.quick, measure=False) or 0
+        return redo_memory(a.quick, measure=False, tag=a.tag) or 0
     if a.memory_only:
-        return redo_memory(a.quick) or 0
+        return redo_memory(a.quick, tag=a.tag) or 0
     cfg = QUICK if a.quick else (ISSUE if a.plan == "issue" else FULL)
     names = [n for n in a.scenes.split(",") if n]
     RESULTS.mkdir(parents=True, exist_ok=True)
@@ -343,7 +350,7 @@ def main(argv=None):
         log(f"   {scal['memory']}")
     data["scaling"] = scal
     data["wall"] = time.perf_counter() - t_all
-    suffix = "_quick" if a.quick else ""
+    suffix = _suffix(a.quick, a.tag)
     (CACHE / f"results{suffix}.json").write_text(json.dumps(data, indent=1, default=str))
     write_report(data, a, cfg, suffix)
     log(f"done in {data['wall']:.0f} s")
@@ -406,7 +413,14 @@ def write_report(data, a, cfg, suffix):
     import numpy
     W, H = cfg["res"]
     L = []
-    cmd = ".venv/bin/python bench/speed_vs_error.py" + (" --quick" if a.quick else "")
+    exe = Path(sys.executable)
+    try:
+        exe = exe.relative_to(HERE.parent)
+    except ValueError:
+        pass
+    cmd = f"{exe} bench/speed_vs_error.py" + (" --quick" if a.quick else "")
+    if getattr(a, "tag", ""):
+        cmd += f" --tag {a.tag}"
     if a.scenes != ",".join(scenes.SCENES):
         cmd += f" --scenes {a.scenes}"
     if a.no_hd:
