@@ -7,8 +7,8 @@ REV is any git revision (the other version is the working tree).  Wall times on 
 by tens of percent between runs and between machines, so a speed claim against an earlier version
 is only meaningful with both measured side by side: the two renders of each setting alternate and
 each keeps its fastest of --runs.  The error is measured as in speed_vs_error.py (RMSE of linear
-RGBA over the reference's mean RGB) against a reference rendered by the working tree at tolerance
-3e-4 (cached in bench/cache/ like speed_vs_error.py's).
+RGBA over the reference's mean RGB) against speed_vs_error.py's 1280x720 reference (the working
+tree at tolerance 3e-4, max_step 0.005; cached in bench/cache/ and shared with it).
 """
 
 import argparse
@@ -26,7 +26,7 @@ sys.path.insert(0, str(HERE))
 
 import fclouds  # noqa: E402
 import scenes  # noqa: E402
-from speed_vs_error import CACHE, RENDERER, err_metric  # noqa: E402
+from speed_vs_error import FULL, err_metric, reference  # noqa: E402
 
 
 def load_revision(rev, root):
@@ -57,14 +57,7 @@ def main(argv=None):
         print(f"{sha} against the working tree, {W}x{H}, fastest of {a.runs} (two threads)")
         for name in a.scenes.split(","):
             build = getattr(scenes, name)
-            ref_sc = build(W, H, tolerance=3e-4)
-            path = CACHE / f"ref_{name}_{W}x{H}_{scenes.scene_hash(ref_sc, RENDERER)}.npy"
-            if path.exists():
-                ref = np.load(path)
-            else:
-                ref = fclouds.render_scene(ref_sc, base_dir=scenes.BASE_DIR).rgba
-                CACHE.mkdir(parents=True, exist_ok=True)
-                np.save(path, ref)
+            ref = reference(name, build, (W, H), FULL["hd_ref_tol"], FULL["ref_max_step"])[0]
             for tol in (float(t) for t in a.tols.split(",")):
                 sc = build(W, H, tolerance=tol)
                 best, errs = [np.inf, np.inf], [0.0, 0.0]

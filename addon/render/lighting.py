@@ -32,7 +32,7 @@ import math
 import numpy as np
 
 from .errors import RenderCancelled
-from .quadrics import transform
+from .quadrics import box_span, transform
 
 __all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
 
@@ -445,17 +445,7 @@ class _Grid:
         only the samples inside the box are evaluated."""
         nu, nv, nw = self.shape
         lo, hi = box
-        # t-range of every column inside the box (slab method)
-        with np.errstate(divide="ignore", invalid="ignore"):
-            inv = 1.0 / col_d
-            ta = (lo - col_o) * inv
-            tb = (hi - col_o) * inv
-        tmin = np.where(np.isnan(ta), -np.inf, np.minimum(ta, tb))
-        tmax = np.where(np.isnan(ta), np.inf, np.maximum(ta, tb))
-        par = col_d == 0   # parallel to a slab: inside iff the origin is
-        inside_par = (col_o >= lo) & (col_o <= hi)
-        tmin = np.where(par, np.where(inside_par, -np.inf, np.inf), tmin).max(axis=1)
-        tmax = np.where(par, np.where(inside_par, np.inf, -np.inf), tmax).min(axis=1)
+        tmin, tmax = box_span(col_o, col_d, lo, hi)    # t-range of every column in the box
         cols = np.nonzero(tmax > tmin)[0]
         acc = np.zeros(nu * nv)
         tau = np.zeros((nu * nv, nw), dtype=np.float32)

@@ -61,16 +61,39 @@ def _positive_definite(coef):
     return bool(lam.min() > 1e-12 * max(abs(lam).max(), 1e-300))
 
 
+def quadric_boxes(coefs):
+    """Axis-aligned boxes (lo, hi (K, 3)) of {Q_k <= 0} for quadrics coefs (K, 10), and whether
+    each is bounded (A positive definite); unbounded ones span everything, empty ones nothing
+    (lo = inf, hi = -inf)."""
+    coefs = np.asarray(coefs, dtype=np.float64).reshape(-1, 10)
+    K = len(coefs)
+    lo = np.full((K, 3), -np.inf)
+    hi = np.full((K, 3), np.inf)
+    if K == 0:
+        return lo, hi, np.zeros(0, dtype=bool)
+    A, b, c = qd.matrix_parts(coefs)
+    lam = np.linalg.eigvalsh(A)
+    bounded = lam.min(axis=1) > 1e-12 * np.maximum(np.abs(lam).max(axis=1), 1e-300)
+    pd = np.nonzero(bounded)[0]
+    if len(pd):
+        Ainv = np.linalg.inv(A[pd])
+        bp = b[pd]
+        x0 = -0.5 * np.einsum("kij,kj->ki", Ainv, bp)
+        k = c[pd] - 0.25 * np.einsum("ki,kij,kj->k", bp, Ainv, bp)
+        half = np.sqrt(np.maximum(-k[:, None] * np.einsum("kii->ki", Ainv), 0.0)) * (1 + 1e-9) \
+            + 1e-300
+        empty = k > 0
+        lo[pd] = np.where(empty[:, None], np.inf, x0 - half)
+        hi[pd] = np.where(empty[:, None], -np.inf, x0 + half)
+    return lo, hi, bounded
+
+
 def quadric_box(coef):
     """Axis-aligned box of {Q <= 0} for a quadric with positive definite A (None when empty)."""
-    A, b, c = qd.matrix_parts(coef)
-    Ainv = np.linalg.inv(A)
-    x0 = -0.5 * Ainv @ b
-    k = c - 0.25 * b @ Ainv @ b
-    if k > 0:
+    lo, hi, _ = quadric_boxes(coef)
+    if np.any(lo[0] > hi[0]):
         return None
-    half = np.sqrt(np.maximum(-k * np.diag(Ainv), 0.0)) * (1 + 1e-9) + 1e-300
-    return x0 - half, x0 + half
+    return lo[0], hi[0]
 
 
 class Ramp:
@@ -189,26 +212,7 @@ class CompiledObject:
         """Object-space boxes of the perturbations' supports (Q_i > 0) and whether each is
         bounded; unbounded ones span everything, empty ones nothing (lo = inf, hi = -inf)."""
         if not hasattr(self, "_sboxes"):
-            bounded = np.zeros(self.npert, dtype=bool)
-            lo = np.full((self.npert, 3), -np.inf)
-            hi = np.full((self.npert, 3), np.inf)
-            if self.npert:
-                # quadric_box of every -Q_i with a positive definite matrix, at once
-                A, b, c = qd.matrix_parts(-self.pcoef)
-                lam = np.linalg.eigvalsh(A)
-                bounded = lam.min(axis=1) > 1e-12 * np.maximum(np.abs(lam).max(axis=1), 1e-300)
-                pd = np.nonzero(bounded)[0]
-                if len(pd):
-                    Ainv = np.linalg.inv(A[pd])
-                    bp = b[pd]
-                    x0 = -0.5 * np.einsum("kij,kj->ki", Ainv, bp)
-                    kk = c[pd] - 0.25 * np.einsum("ki,kij,kj->k", bp, Ainv, bp)
-                    diag = np.einsum("kii->ki", Ainv)
-                    half = np.sqrt(np.maximum(-kk[:, None] * diag, 0.0)) * (1 + 1e-9) + 1e-300
-                    empty = kk > 0                  # empty support: never contributes
-                    lo[pd] = np.where(empty[:, None], np.inf, x0 - half)
-                    hi[pd] = np.where(empty[:, None], -np.inf, x0 + half)
-            self._sboxes = (lo, hi, bounded)
+            self._sboxes = quadric_boxes(-self.pcoef)
         return self._sboxes
 
     def _brick_lists(self):

@@ -108,6 +108,19 @@ def ray_coefficients(coefs, p0, d):
     return a, b, c
 
 
+def box_span(o, d, lo, hi):
+    """Parameter range [tmin, tmax] of the lines o + t d (n, 3) inside the box [lo, hi] (slab
+    method; a line parallel to a slab is inside it all along or nowhere; tmin > tmax: misses)."""
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        ta = (lo - o) / d
+        tb = (hi - o) / d
+    par = d == 0
+    inside = (o >= lo) & (o <= hi)
+    tmin = np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb)).max(axis=1)
+    tmax = np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb)).min(axis=1)
+    return tmin, tmax
+
+
 def quadratic_range(a, b, c, u0, u1):
     """Exact range of a u^2 + b u + c over [u0, u1] (arrays broadcast)."""
     v0 = (a * u0 + b) * u0 + c

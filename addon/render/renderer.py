@@ -26,7 +26,7 @@ from .camera import Camera
 from .errors import RenderCancelled
 from .objects import compile_scene
 from .subdivision import subdivide
-from . import zscan
+from . import quadrics as qd, zscan
 from .blas import single_threaded_blas
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
@@ -194,18 +194,15 @@ def _shadow_feature(volumes):
 
 
 def _meets_box(obj, origins, dirs):
-    """Which rays meet the object's box (object space; undecidable cases count as meeting)."""
-    Minv = obj.Minv
-    o = origins @ Minv[:3, :3].T + Minv[:3, 3]
-    d = dirs @ Minv[:3, :3].T
-    lo, hi = obj.box
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ta = (lo - o) / d
-        tb = (hi - o) / d
-        inside = (o >= lo) & (o <= hi)
-        tn = np.where(d == 0, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb)).max(axis=1)
-        tf = np.where(d == 0, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb)).min(axis=1)
-        return ~((tf < tn) | (tf < 0))
+    """Which rays meet the object's box ahead of their origin (undecidable cases count as
+    meeting)."""
+    tn, tf = qd.box_span(obj.to_object(origins), qd.transform(dirs, obj.Minv[:3, :3]), *obj.box)
+    return ~((tf < tn) | (tf < 0))
+
+
+def _soft_factor(Fv, edge):
+    """The soft edge's density factor clamp(-F / w, 0, 1) of float32 F values."""
+    return np.clip(Fv * np.float32(-1.0 / edge), 0.0, 1.0)
 
 
 def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
@@ -588,15 +585,7 @@ class _Renderer:
                 perts = np.arange(obj.npert)
                 rc = zscan.RayCoefficients(obj, origins, dirs, perts)
                 # the shadow ray's stretch inside the object's box
-                o = rc.o
-                d = rc.d
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    ta = (obj.box[0] - o) / d
-                    tb = (obj.box[1] - o) / d
-                lo = np.nanmax(np.where(d == 0, np.where((o >= obj.box[0]) & (o <= obj.box[1]),
-                                                         -np.inf, np.inf), np.minimum(ta, tb)), 1)
-                hi = np.nanmin(np.where(d == 0, np.where((o >= obj.box[0]) & (o <= obj.box[1]),
-                                                         np.inf, -np.inf), np.maximum(ta, tb)), 1)
+                lo, hi = qd.box_span(rc.o, rc.d, *obj.box)
                 lo = np.maximum(lo, np.maximum(rc.clip0, 0.0))
                 hi = np.minimum(np.minimum(hi, rc.clip1), dist)
                 r = np.nonzero((hi > lo) & (vis > 0))[0]
@@ -891,8 +880,7 @@ class _Renderer:
         flag = (err > budget) & (L > 0)
         # a ray that met features three or more sub-steps thin keeps its steps from growing
         # as its transmittance falls (grown steps would pass between such features unseen)
-        if "sharp" in ctx:
-            ctx["sharp"][rows[np.any(err > 4.0 * budget, axis=1)]] = True
+        ctx["sharp"][rows[np.any(err > 4.0 * budget, axis=1)]] = True
         ri, ci = np.nonzero(flag)
         if len(ri) == 0:
             return
@@ -912,7 +900,7 @@ class _Renderer:
             u = b0[:, None] + x * (b1 - b0)[:, None] - tm[gr]
             Fv = rc.value32(rows[gr], u)
             self.stats["samples"] += int(valid.sum())
-            sub = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0) * valid
+            sub = _soft_factor(Fv, obj.edge) * valid
             s[gr, gc] = sub.sum(axis=1) / n
 
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
@@ -930,7 +918,7 @@ class _Renderer:
             tm = rc.tm[pr][:, None]
             if obj.edge > 0:
                 Fv = rc.value32(pr, ts[part] - tm)
-                sp = np.clip(Fv * f32(-1.0 / obj.edge), 0.0, 1.0)
+                sp = _soft_factor(Fv, obj.edge)
                 self.stats["samples"] += Fv.size
                 if C > 2:
                     self._refine_soft_edge(obj, rc, pr, tm, bnd[part], sp, ctx)

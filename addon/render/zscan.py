@@ -201,20 +201,7 @@ class RayCoefficients:
         self.pert_evals_saved = len(perts) - self.K
         # clip box along each ray, in t
         if obj.bounds is not None:
-            lo, hi = obj.bounds
-            with np.errstate(divide="ignore", invalid="ignore"):
-                inv = 1.0 / self.d
-                ta = (lo - self.o) * inv
-                tb = (hi - self.o) * inv
-            tmin = np.minimum(ta, tb)
-            tmax = np.maximum(ta, tb)
-            # a ray parallel to a slab: inside it or not
-            par = self.d == 0
-            inside_par = (self.o >= lo) & (self.o <= hi)
-            tmin = np.where(par, np.where(inside_par, -np.inf, np.inf), tmin)
-            tmax = np.where(par, np.where(inside_par, np.inf, -np.inf), tmax)
-            self.clip0 = tmin.max(axis=1)
-            self.clip1 = tmax.min(axis=1)
+            self.clip0, self.clip1 = qd.box_span(self.o, self.d, *obj.bounds)
         else:
             self.clip0 = np.full(n, -np.inf)
             self.clip1 = np.full(n, np.inf)
