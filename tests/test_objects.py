@@ -55,3 +55,19 @@ def test_support_boxes_hold_every_point_of_each_support():
         assert len(inside) > 1000
         np.testing.assert_allclose(lo[k], c - r, rtol=1e-8, atol=1e-8)
         np.testing.assert_allclose(hi[k], c + r, rtol=1e-8, atol=1e-8)
+
+
+def test_many_perturbations_sum_by_bricks_to_the_definition():
+    """With many perturbations F sums per brick only those whose support reaches it: the value
+    must be the definition's, F = sum (p/r)^2 - 1 + sum f_i max(1 - |(p - c_i)/r_i|^2, 0)^3."""
+    perts = _perts(150)
+    obj = _object(perts)
+    assert obj.npert >= obj.BRICK_MIN_PERTS
+    rng = np.random.default_rng(2)
+    p = rng.uniform(obj.box[0], obj.box[1], (6000, 3))
+    want = np.sum((p / np.array([1.0, 0.8, 0.6])) ** 2, axis=1) - 1.0
+    for q in perts:
+        u = 1.0 - np.sum(((p - q["center"]) / np.array(q["radii"])) ** 2, axis=1)
+        want += q["amplitude"] * np.maximum(u, 0.0) ** 3
+    got = obj.F(p)
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())

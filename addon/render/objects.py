@@ -207,6 +207,10 @@ class CompiledObject:
 
     # point evaluation (object space) ------------------------------------------------------------
     BRICKS = 6            # bricks per axis of the object's box, for perturbation pruning
+    # below this many perturbations F sums them all: sorting points into bricks costs about
+    # what 40-50 perturbations cost per point (bench: 18 perturbations 129 ns direct against
+    # 332 ns by bricks; 100: 1044 against 600)
+    BRICK_MIN_PERTS = 48
 
     def _support_boxes(self):
         """Object-space boxes of the perturbations' supports (Q_i > 0) and whether each is
@@ -243,7 +247,7 @@ class CompiledObject:
         v = ph @ self.coef
         if not self.npert:
             return v
-        if self.npert <= 16 or len(p) * self.npert < 65536 or not np.all(np.isfinite(self.box[0])):
+        if self.npert < self.BRICK_MIN_PERTS or len(p) * self.npert < 65536 or not np.all(np.isfinite(self.box[0])):
             q = np.maximum(ph @ self.pcoef.T, 0.0)
             return v + (q * q * q) @ self.amp
         lo, size, lists = self._brick_lists()
