@@ -103,6 +103,31 @@ def test_sun_grid_against_exact_marching():
     assert err.max() < 0.01 and np.sqrt(np.mean(err ** 2)) < 0.002
 
 
+def test_grid_built_in_threads_and_within_a_span_is_the_same_grid():
+    """Column groups in two threads, and sampling only inside a span holding the medium, must
+    give the one-thread, whole-box grid (the same samples, summed per column in order)."""
+    dens, b = soft_ellipsoid()
+    d = [0.3, -0.2, -1.0]
+    one = LightRig([dict(SUN, direction=d)], dens, b, {"tolerance": 0.01})
+    two = LightRig([dict(SUN, direction=d)], dens, b, {"tolerance": 0.01, "threads": 2})
+
+    def span(o, u):
+        # the chord of the ellipsoid (F <= 0) holding soft_ellipsoid's medium
+        s = np.array([2.0, 1.5, 1.0])
+        oo, uu = o / s, u / s
+        a, bb, c = (uu * uu).sum(1), 2 * (oo * uu).sum(1), (oo * oo).sum(1) - 1.0
+        disc = bb * bb - 4 * a * c
+        r = np.sqrt(np.maximum(disc, 0.0))
+        return (np.where(disc > 0, (-bb - r) / (2 * a), np.inf),
+                np.where(disc > 0, (-bb + r) / (2 * a), -np.inf))
+
+    spanned = LightRig([dict(SUN, direction=d)], dens, b, {"tolerance": 0.01}, span=span)
+    g1, g2, g3 = (r.entries[0]["grids"][0][1] for r in (one, two, spanned))
+    np.testing.assert_array_equal(g2.tau, g1.tau)
+    np.testing.assert_allclose(g3.tau, g1.tau, rtol=1e-6, atol=1e-6)
+    assert g3.evaluated < 0.8 * g1.evaluated
+
+
 def test_soft_sun_blurs_but_keeps_energy():
     dens, b = soft_ellipsoid()
     sharp = LightRig([SUN], dens, b, {"tolerance": 0.02})

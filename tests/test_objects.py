@@ -71,3 +71,29 @@ def test_many_perturbations_sum_by_bricks_to_the_definition():
         want += q["amplitude"] * np.maximum(u, 0.0) ** 3
     got = obj.F(p)
     np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12 * np.abs(want).max())
+
+
+def test_medium_span_holds_every_point_inside():
+    """The light grids sample a line only within _medium_span: every point of a line where F <= 0
+    (found by dense sampling) must lie inside it, with bulges reaching out of the base, and for
+    an object with more bulges than the span solves for (its box instead)."""
+    from fclouds.renderer import SPAN_MAX_BULGES, _medium_span
+    rng = np.random.default_rng(5)
+    for n in (12, SPAN_MAX_BULGES + 20):
+        perts = _perts(n, seed=n)
+        for q in perts:
+            q["center"] = (np.array(q["center"]) * 1.6).tolist()   # bulges beyond the base
+        obj = _object(perts)
+        o = rng.uniform(-4, 4, (300, 3))
+        target = rng.uniform(-1.2, 1.2, (300, 3))
+        d = target - o
+        lo, hi = _medium_span([obj])(o, d)
+        t = np.linspace(-1.0, 2.5, 3501)
+        pts = o[:, None, :] + t[None, :, None] * d[:, None, :]
+        inside = (obj.F(pts.reshape(-1, 3)) <= 0).reshape(len(o), len(t))
+        assert inside.any(axis=1).sum() > 100                      # most lines do cross it
+        tt = np.broadcast_to(t, inside.shape)
+        assert np.all((tt[inside] >= np.repeat(lo, inside.sum(1)))
+                      & (tt[inside] <= np.repeat(hi, inside.sum(1))))
+        # and it is not just the whole line
+        assert np.all(np.isfinite(lo[inside.any(axis=1)]))

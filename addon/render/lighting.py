@@ -438,17 +438,22 @@ class _Grid:
         self.fine_evaluated = cnt
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,
-                    fine_dtau=None):
+                    fine_dtau=None, span=None, threads=1):
         """tau[i,j,k] = Int sigma along column (i,j) up to node k, the column being the line
         X = col_o + t col_d (t = t0 + k ht, col_o/col_d (nu*nv, 3)).  Composite midpoint rule with
         `substeps` samples per cell (a sharp edge inside a cell errs by <= sigma h / (2 substeps));
-        only the samples inside the box are evaluated."""
+        only the samples inside the box, and inside span(col_o, col_d) -> (t_lo, t_hi) (where the
+        medium can be along each column) when given, are evaluated.  The samples go to the
+        density in groups of whole columns, `threads` groups at a time."""
         nu, nv, nw = self.shape
         lo, hi = box
         tmin, tmax = box_span(col_o, col_d, lo, hi)    # t-range of every column in the box
+        if span is not None:
+            s0, s1 = span(col_o, col_d)
+            tmin, tmax = np.maximum(tmin, s0), np.minimum(tmax, s1)
         cols = np.nonzero(tmax > tmin)[0]
-        acc = np.zeros(nu * nv)
         tau = np.zeros((nu * nv, nw), dtype=np.float32)
+
         def dens(pts):
             """sigma at points, opaque surfaces as an effectively infinite one."""
             sig = np.asarray(density(pts), dtype=np.float64)
@@ -458,31 +463,72 @@ class _Grid:
 
         co, cd, cmin, cmax = col_o[cols], col_d[cols], tmin[cols], tmax[cols]
         ds = ht * np.linalg.norm(cd, axis=1) / substeps
-        a = np.zeros(len(cols))
-        evaluated = 0
         offs = (np.arange(substeps) + 0.5) / substeps
-        for k in range(1, nw):
-            if cancel is not None and k % 8 == 0 and cancel():
-                raise RenderCancelled()
-            for off in offs:
-                t = t0 + (k - 1 + off) * ht
-                idx = np.nonzero((t >= cmin) & (t <= cmax))[0]
-                for s in range(0, len(idx), _BATCH):
-                    part = idx[s:s + _BATCH]
-                    a[part] += dens(co[part] + t * cd[part]) * ds[part]
-                evaluated += len(idx)
-            tau[cols, k] = np.minimum(a, 1e4)
-        del acc
+        # sample m = (k - 1) substeps + j of a column lies at t0 + (k - 1 + offs[j]) ht and adds
+        # to node k onwards; each column's samples inside [cmin, cmax] (a range of m, one wider
+        # each side than the estimate, filtered exactly below)
+        ms = (nw - 1) * substeps
+        with np.errstate(invalid="ignore"):
+            m0 = np.clip(np.floor((cmin - t0) / ht * substeps - 0.5) - 1, 0, ms).astype(np.int64)
+            m1 = np.clip(np.ceil((cmax - t0) / ht * substeps - 0.5) + 2, 0, ms).astype(np.int64)
+        cnt = np.maximum(m1 - m0, 0)
+        # groups of whole columns, about _BATCH samples each (at most one per thread when that
+        # is fewer: large calls let the threads run side by side)
+        total = int(cnt.sum())
+        size = max(4096, min(65536, -(-total // max(1, threads))))
+        cum = np.cumsum(cnt)
+        cuts = np.searchsorted(cum, np.arange(size, total, size), side="left") + 1
+        bounds = np.unique(np.concatenate([[0], cuts, [len(cols)]]))
+
+        def group(g0, g1):
+            c = np.arange(g0, g1)
+            n = cnt[c]
+            ci = np.repeat(c, n)
+            m = np.repeat(m0[c], n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+            k = m // substeps + 1
+            t = t0 + (k - 1 + offs[m % substeps]) * ht
+            ok = (t >= cmin[ci]) & (t <= cmax[ci])
+            ci, k, t = ci[ok], k[ok], t[ok]
+            v = dens(co[ci] + t[:, None] * cd[ci]) * ds[ci]
+            node = np.bincount((ci - g0) * nw + k, weights=v, minlength=(g1 - g0) * nw)
+            tau[cols[g0:g1]] = np.minimum(np.cumsum(node.reshape(g1 - g0, nw), axis=1), 1e4)
+            return len(t)
+
+        pieces = list(zip(bounds[:-1], bounds[1:]))
+        evaluated = sum(_run_pieces(group, pieces, threads, cancel))
         self.tau = tau.reshape(nu, nv, nw)
         self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau)
         self.evaluated = evaluated + self.fine_evaluated
+
+
+def _run_pieces(fn, pieces, threads, cancel):
+    """fn(*piece) for every piece, in `threads` threads when there are several pieces (numpy
+    releases the GIL in its loops); cancel() is polled by the calling thread in between."""
+    if threads <= 1 or len(pieces) <= 1:
+        out = []
+        for pc in pieces:
+            if cancel is not None and cancel():
+                raise RenderCancelled()
+            out.append(fn(*pc))
+        return out
+    from concurrent.futures import FIRST_COMPLETED, ThreadPoolExecutor, wait
+    with ThreadPoolExecutor(threads) as pool:
+        futs = [pool.submit(fn, *pc) for pc in pieces]
+        pending = set(futs)
+        while pending:
+            _, pending = wait(pending, timeout=0.05, return_when=FIRST_COMPLETED)
+            if pending and cancel is not None and cancel():
+                for f in pending:
+                    f.cancel()
+                raise RenderCancelled()
+        return [f.result() for f in futs]
 
 
 class DirectionalGrid(_Grid):
     """Sun-aligned optical-depth grid over a box, for light travelling along `direction`."""
 
     def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
-                 fine_dtau=None):
+                 fine_dtau=None, span=None, threads=1):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.u, self.v, self.w = _frame(direction)
         R = np.stack([self.u, self.v, self.w])               # world -> frame
@@ -506,7 +552,7 @@ class DirectionalGrid(_Grid):
         col_o = cu[:, None] * self.u + cv[:, None] * self.v
         col_d = np.broadcast_to(self.w, col_o.shape)
         self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel,
-                         fine_dtau=fine_dtau)
+                         fine_dtau=fine_dtau, span=span, threads=threads)
 
     def ray_frame(self, origins, dirs):
         """Grid coordinates of ray origins and the grid-space step per unit t (float32).
@@ -531,7 +577,7 @@ class PerspectiveGrid(_Grid):
     """Optical depth from a point light on a frustum grid: X = L + d (w + a u + b v)."""
 
     def __init__(self, density, bounds, light, axis, arange, brange, drange, h_across, h_along,
-                 opaque=None, cancel=None, max_nodes=6e6, fine_dtau=None):
+                 opaque=None, cancel=None, max_nodes=6e6, fine_dtau=None, span=None, threads=1):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.L = np.asarray(light, dtype=np.float64)
         self.u, self.v, self.w = _frame(axis)
@@ -560,7 +606,7 @@ class PerspectiveGrid(_Grid):
         col_d = self.w + a[:, None] * self.u + b[:, None] * self.v
         col_o = np.broadcast_to(self.L, col_d.shape)
         self._accumulate(density, opaque, col_o, col_d, o[2], h[2], (lo, hi), cancel,
-                         fine_dtau=fine_dtau)
+                         fine_dtau=fine_dtau, span=span, threads=threads)
 
     def local(self, points):
         p = transform(np.asarray(points, dtype=np.float64) - self.L, self.R)
@@ -588,7 +634,7 @@ class _PointShadow:
     """Point-light optical depth: one frustum, or a cube map of six when the light is near/inside."""
 
     def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
-                 fine_dtau=None):
+                 fine_dtau=None, span=None, threads=1):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         L = np.asarray(light, dtype=np.float64)
         corners = _corners(lo, hi) - L
@@ -604,7 +650,7 @@ class _PointShadow:
                     self.grids = [PerspectiveGrid(density, bounds, L, w, (a.min(), a.max()),
                                                   (b.min(), b.max()), (p[:, 2].min(), p[:, 2].max()),
                                                   h_across, h_along, opaque, cancel, max_nodes,
-                                                  fine_dtau)]
+                                                  fine_dtau, span, threads)]
                     return
         # cube map: face (axis, sign); a, b in [-1, 1]
         self.faces = []
@@ -616,7 +662,8 @@ class _PointShadow:
                 axis = np.zeros(3)
                 axis[ax] = sign
                 g = PerspectiveGrid(density, bounds, L, axis, (-1.0, 1.0), (-1.0, 1.0), (0.0, dmax),
-                                    h_across, h_along, opaque, cancel, max_nodes / 3, fine_dtau)
+                                    h_across, h_along, opaque, cancel, max_nodes / 3, fine_dtau,
+                                    span, threads)
                 self.faces.append((ax, sign, g))
         self.L = L
 
@@ -654,7 +701,8 @@ class LightRig:
     (surfaces that cast shadows onto volumes and each other); cancel() -> bool polled while building.
     """
 
-    def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None):
+    def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None,
+                 span=None):
         import time
         t0 = time.perf_counter()
         q = dict(quality or {})
@@ -678,6 +726,9 @@ class LightRig:
         self.ambient = np.zeros(3)
         self.ambient_occluded = np.zeros(3)
         self._ao_grid = None
+        # grids are built `threads` column groups at a time; span(origins, dirs) -> (t_lo, t_hi)
+        # bounds where the density can be non-zero along lines (None: anywhere in the bounds)
+        build = {"span": span, "threads": max(1, int(q.get("threads", 1) or 1))}
         nodes = evaluated = 0
         for li in self.lights:
             t = li["type"]
@@ -705,7 +756,7 @@ class LightRig:
                         dd = d * math.cos(r) + math.sin(r) * (math.cos(phi) * u + math.sin(phi) * v)
                         # a soft sun's grids share the node budget
                         g = DirectionalGrid(density, self.bounds, dd, self.h_across, self.h_along, opaque, cancel,
-                                            self.max_nodes / len(rule), self.fine_dtau)
+                                            self.max_nodes / len(rule), self.fine_dtau, **build)
                         e["grids"].append((wgt, g))
                         nodes += int(np.prod(g.shape))
                         evaluated += g.evaluated
@@ -717,7 +768,7 @@ class LightRig:
                      "radius": float(li.get("radius", 0.0)), "shadow": None}
                 if self.has_volume:
                     e["shadow"] = _PointShadow(density, self.bounds, e["pos"], self.h_across, self.h_along,
-                                               opaque, cancel, self.max_nodes, self.fine_dtau)
+                                               opaque, cancel, self.max_nodes, self.fine_dtau, **build)
                     nodes += e["shadow"].nodes
                     evaluated += e["shadow"].evaluated
                 self.entries.append(e)
@@ -725,7 +776,8 @@ class LightRig:
                 raise ValueError(f"unknown light type {t!r}")
         if np.any(self.ambient_occluded > 0):
             self._ao_grid = DirectionalGrid(density, self.bounds, (0.0, 0.0, -1.0), self.h_across,
-                                            self.h_along, opaque, cancel, self.max_nodes, self.fine_dtau)
+                                            self.h_along, opaque, cancel, self.max_nodes, self.fine_dtau,
+                                            **build)
             nodes += int(np.prod(self._ao_grid.shape))
             evaluated += self._ao_grid.evaluated
         self.stats = {"light_grid_nodes": nodes, "light_grid_density_evaluations": evaluated,

@@ -200,6 +200,33 @@ def _meets_box(obj, origins, dirs):
     return ~((tf < tn) | (tf < 0))
 
 
+# objects with more bulges than this bound their light-grid columns by their box: solving every
+# column against every bulge would cost more than the samples it saves
+SPAN_MAX_BULGES = 48
+
+
+def _medium_span(objs):
+    """span(origins, dirs) -> (t_lo, t_hi): a parameter range of each line holding every point
+    where one of objs has F <= 0 within its bounds (clip box, base quadric's chord, bulges'
+    chords, as the Z-scan's hull), the light grids sampling the density only there."""
+    def span(origins, dirs):
+        lo = np.full(len(origins), np.inf)
+        hi = np.full(len(origins), -np.inf)
+        for obj in objs:
+            bulges = np.nonzero(obj.amp < 0)[0] if obj.npert else np.zeros(0, np.int64)
+            if len(bulges) > SPAN_MAX_BULGES:
+                a, b = qd.box_span(obj.to_object(origins), qd.transform(dirs, obj.Minv[:3, :3]),
+                                   *obj.box)
+            else:
+                rc = zscan.RayCoefficients(obj, origins, dirs, bulges, hull_only=True)
+                a, b = rc.clip0, rc.clip1
+            ok = b >= a
+            lo = np.where(ok, np.minimum(lo, a), lo)
+            hi = np.where(ok, np.maximum(hi, b), hi)
+        return lo, hi
+    return span
+
+
 def _soft_factor(Fv, edge):
     """The soft edge's density factor clamp(-F / w, 0, 1) of float32 F values."""
     return np.clip(Fv * np.float32(-1.0 / edge), 0.0, 1.0)
@@ -276,7 +303,7 @@ class _Renderer:
             # their shadows from opaque objects being traced exactly (_surface_visibility)
             box = self.cscene.world_box(("volume",))
             q = {"tolerance": max(self.st.tol, 1e-3) * 10.0,
-                 "multiple_scattering": self.st.multiple_scattering}
+                 "multiple_scattering": self.st.multiple_scattering, "threads": self.threads}
             feat = _shadow_feature(self.volumes)
             if feat is not None:
                 # a medium whose texture casts sharp shadows: the grids resolve the texture and,
@@ -288,10 +315,11 @@ class _Renderer:
             lights = scene.get("lights", [])
             self.rig = LightRig(lights, dens, box, q,
                                 opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
-                                cancel=cancel)
+                                cancel=cancel, span=_medium_span(self.cscene.objects))
             self.rig_surfaces = self.rig
             if self.cscene.surfaces and self.volumes:
-                self.rig_surfaces = LightRig(lights, dens, box, q, cancel=cancel)
+                self.rig_surfaces = LightRig(lights, dens, box, q, cancel=cancel,
+                                             span=_medium_span(self.volumes))
             self.stats.update(self.rig.stats)
         self.adaptive_steps = True
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)

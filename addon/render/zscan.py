@@ -116,8 +116,10 @@ class RayCoefficients:
 
     CHUNK = 1 << 21
 
-    def __init__(self, obj, origins, dirs, perts, t_lo=None, t_hi=None, rows=None):
-        """rows: the rays (indices) that need coefficients; the others get zeros."""
+    def __init__(self, obj, origins, dirs, perts, t_lo=None, t_hi=None, rows=None,
+                 hull_only=False):
+        """rows: the rays (indices) that need coefficients; the others get zeros.  hull_only:
+        only clip0/clip1 (the perturbations' coefficients are not kept: K = 0)."""
         if rows is not None:
             full_n = len(origins)
             sub = RayCoefficients(obj, origins[rows], dirs[rows], perts,
@@ -180,6 +182,8 @@ class RayCoefficients:
                 hi_b = np.where(bulge, np.where(bounded, hi_r, np.inf), -np.inf).max(axis=1)
                 hull_lo[sl] = np.minimum(hull_lo[sl], lo_b)
                 hull_hi[sl] = np.maximum(hull_hi[sl], hi_b)
+                if hull_only:
+                    continue
                 k = int(touch.sum(axis=1).max()) if touch.size else 0
                 if k == A.shape[1]:
                     # some ray keeps them all: no compaction, the others' amplitudes zeroed
@@ -190,7 +194,7 @@ class RayCoefficients:
                 parts.append((np.take_along_axis(A, idx, 1), np.take_along_axis(B, idx, 1),
                               np.take_along_axis(C, idx, 1),
                               np.where(keep, np.take_along_axis(amp, idx, 1), 0.0), k))
-            self.K = max(p[4] for p in parts)
+            self.K = max((p[4] for p in parts), default=0)
             if self.K:
                 def pad(x):
                     return np.pad(x, ((0, 0), (0, self.K - x.shape[1])))
