@@ -19,3 +19,36 @@ def test_decay_factor_is_the_steps_exact_integral():
     got = zscan.decay_factor(beta.astype(np.float32), tau.astype(np.float32))
     assert got.dtype == np.float32
     np.testing.assert_allclose(got, want, rtol=2e-6)
+
+
+def test_ray_polynomials_of_many_perturbations_are_F_along_the_ray():
+    """F along rays from the per-ray polynomials (rows grouped by how many perturbation slots
+    each ray needs) against F at the points themselves, for rays meeting a few or many of 400
+    perturbations; interval bounds must hold every sampled value, and a span called empty must
+    have F > 0 at every sample."""
+    import test_objects as to
+    perts = to._perts(400, seed=11)
+    obj = to._object(perts)
+    rng = np.random.default_rng(4)
+    n = 600
+    o = rng.uniform(-4, 4, (n, 3))
+    d = rng.uniform(-1.0, 1.0, (n, 3)) - o
+    rc = zscan.RayCoefficients(obj, o, d, np.arange(obj.npert))
+    kr = rc._slots()
+    assert rc.K > 16 and kr.min() < 8 and kr.max() > 16      # the grouping has work to do
+    r = rng.integers(0, n, 900)
+    u = rng.uniform(-0.5, 1.5, (900, 4)) - rc.tm[r][:, None]
+    pts = o[r][:, None, :] + (u + rc.tm[r][:, None])[..., None] * d[r][:, None, :]
+    want = obj.F(pts.reshape(-1, 3)).reshape(u.shape)
+    scale = np.abs(want).max()
+    np.testing.assert_allclose(rc.value(r, u), want, rtol=1e-9, atol=1e-9 * scale)
+    np.testing.assert_allclose(rc.value32(r, u), want, rtol=1e-4, atol=1e-5 * scale)
+    u0, u1 = u.min(axis=1), u.max(axis=1)
+    lo, hi = rc.bounds(r, u0, u1)
+    s = np.linspace(0, 1, 41)
+    us = u0[:, None] + (u1 - u0)[:, None] * s
+    fs = rc.value(r, us)
+    assert np.all(lo[:, None] <= fs + 1e-9 * scale) and np.all(fs <= hi[:, None] + 1e-9 * scale)
+    empty = rc.empty32(r, u0, u1)
+    assert empty.any() and not empty.all()
+    assert np.all(fs[empty] > 0)

@@ -22,6 +22,7 @@ import numpy as np
 from . import quadrics as qd
 
 MAX_ELEMS = 1 << 21        # cap on pieces x perturbations evaluated at once
+_WIDTHS = (8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096)   # slot widths rays are grouped by
 
 
 def _phi1(tau):
@@ -252,22 +253,61 @@ class RayCoefficients:
         out.pert_evals_saved = self.pert_evals_saved
         return out
 
-    def chunks(self, n):
-        step = max(1, MAX_ELEMS // max(1, self.K))
-        for s in range(0, n, step):
-            yield slice(s, min(n, s + step))
+    def _slots(self):
+        """Per ray, the perturbation slots up to its last live one (compaction puts a ray's live
+        perturbations first; the batch pads every ray to the widest)."""
+        if getattr(self, "_kr", None) is None:
+            live = self.amp != 0
+            self._kr = np.where(live.any(axis=1), self.K - np.argmax(live[:, ::-1], axis=1), 0)
+        return self._kr
+
+    def _narrow(self, f32, w):
+        """(A, B, C, amp) in float32 or float64, their first w slots, contiguous (gathers from a
+        strided view are several times slower); cached per width."""
+        if f32:
+            self._ensure_f32()
+        full = self._f32[1:] if f32 else (self.A, self.B, self.C, self.amp)
+        if w == self.K:
+            return full
+        cache = self.__dict__.setdefault("_narrowed", {})
+        key = (f32, w)
+        if key not in cache:
+            cache[key] = tuple(np.ascontiguousarray(x[:, :w]) for x in full)
+        return cache[key]
+
+    def groups(self, r, cols=1):
+        """Pieces (positions in r, width) of rows r, each holding at most MAX_ELEMS values of
+        `cols` columns by `width` perturbation slots.  With many slots, rows are grouped by the
+        width their own live perturbations need (0, 8, 16, 32, ... up to K), so a ray meeting 5
+        of a batch's 100 padded slots costs 8 of them."""
+        K = self.K
+        n = len(r)
+        if K <= 16 or n == 0:
+            step = max(1, MAX_ELEMS // max(1, K * cols))
+            for s in range(0, n, step):
+                yield slice(s, min(n, s + step)), K
+            return
+        widths = np.array([0] + [w for w in _WIDTHS if w < K] + [K])
+        b = np.searchsorted(widths, self._slots()[r])
+        order = np.argsort(b, kind="stable")
+        cut = np.searchsorted(b[order], np.arange(len(widths) + 1))
+        for gi, w in enumerate(widths):
+            pos = order[cut[gi]:cut[gi + 1]]
+            step = max(1, MAX_ELEMS // max(1, int(w) * cols))
+            for s in range(0, len(pos), step):
+                yield pos[s:s + step], int(w)
 
     def value(self, r, u):
         """F at parameters u of rays r (1-D), or of rows r (m,) at u (m, C)."""
         out = np.empty(u.shape)
-        for sl in self.chunks(len(r)):
+        for sl, w in self.groups(r, 1 if u.ndim == 1 else u.shape[1]):
             rr, uu = r[sl], u[sl]
             bc = np.take(self.base, rr, axis=0)
             if uu.ndim == 2:
                 bc = bc[:, None, :]
             v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
-            if self.K:
-                A, B, C, amp = (np.take(x, rr, axis=0) for x in (self.A, self.B, self.C, self.amp))
+            if w:
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(False, w))
                 if uu.ndim == 2:
                     A, B, C, amp = A[:, None], B[:, None], C[:, None], amp[:, None]
                 uc = uu[..., None]
@@ -282,14 +322,12 @@ class RayCoefficients:
         self._ensure_f32()
         u = u.astype(np.float32)
         out = np.empty(u.shape, dtype=np.float32)
-        step = max(1, MAX_ELEMS // max(1, self.K * u.shape[1]))
-        for s0 in range(0, len(r), step):
-            sl = slice(s0, min(len(r), s0 + step))
+        for sl, w in self.groups(r, u.shape[1]):
             rr, uu = r[sl], u[sl]
             bc = np.take(self._f32[0], rr, axis=0)[:, None, :]
             v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
-            if self.K:
-                A, B, C, amp = (np.take(x, rr, axis=0)[:, None] for x in self._f32[1:])
+            if w:
+                A, B, C, amp = (np.take(x, rr, axis=0)[:, None] for x in self._narrow(True, w))
                 uc = uu[..., None]
                 q = (A * uc + B) * uc + C
                 np.maximum(q, 0.0, out=q)
@@ -313,15 +351,15 @@ class RayCoefficients:
         self._ensure_f32()
         f = np.float32
         out = np.empty(len(r), dtype=bool)
-        for sl in self.chunks(len(r)):
+        for sl, w in self.groups(r):
             rr = r[sl]
             a0 = u0[sl].astype(f)[:, None]
             a1 = u1[sl].astype(f)[:, None]
             bc = np.take(self._f32[0], rr, axis=0)
             lo = qd.quadratic_range(bc[:, 0:1], bc[:, 1:2], bc[:, 2:3], a0, a1)[0][:, 0]
             mag = np.abs(lo) + np.abs(bc[:, 2])
-            if self.K:
-                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._f32[1:])
+            if w:
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(True, w))
                 ql, qh = qd.quadratic_range(A, B, C, a0, a1)
                 qq = np.maximum(np.where(amp < 0, qh, ql), f(0.0))
                 t = qq * qq * qq * amp
@@ -334,12 +372,12 @@ class RayCoefficients:
         """Conservative range of F over [u0, u1] on rays r."""
         lo = np.empty(len(r))
         hi = np.empty(len(r))
-        for sl in self.chunks(len(r)):
+        for sl, w in self.groups(r):
             rr, a0, a1 = r[sl], u0[sl], u1[sl]
             bc = np.take(self.base, rr, axis=0)
             l, h = qd.quadratic_range(bc[:, 0], bc[:, 1], bc[:, 2], a0, a1)
-            if self.K:
-                A, B, C, amp = (np.take(x, rr, axis=0) for x in (self.A, self.B, self.C, self.amp))
+            if w:
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(False, w))
                 ql, qh = qd.quadratic_range(A, B, C, a0[:, None], a1[:, None])
                 rl = np.maximum(ql, 0.0) ** 3
                 rh = np.maximum(qh, 0.0) ** 3
@@ -355,14 +393,14 @@ class RayCoefficients:
         sum_k 3 f_k max(q_k, 0)^2 q_k'(u), each factor bounded exactly (q_k' is linear)."""
         lo = np.empty(len(r))
         hi = np.empty(len(r))
-        for sl in self.chunks(len(r)):
+        for sl, w in self.groups(r):
             rr, a0, a1 = r[sl], u0[sl], u1[sl]
             bc = np.take(self.base, rr, axis=0)
             d0 = 2 * bc[:, 0] * a0 + bc[:, 1]
             d1 = 2 * bc[:, 0] * a1 + bc[:, 1]
             l, h = np.minimum(d0, d1), np.maximum(d0, d1)
-            if self.K:
-                A, B, C, amp = (np.take(x, rr, axis=0) for x in (self.A, self.B, self.C, self.amp))
+            if w:
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(False, w))
                 ql, qh = qd.quadratic_range(A, B, C, a0[:, None], a1[:, None])
                 m2l = np.maximum(ql, 0.0) ** 2
                 m2h = np.maximum(qh, 0.0) ** 2
