@@ -824,6 +824,8 @@ class _Renderer:
                     keep = np.ones(len(rows), dtype=bool)
                     keep[es] = False
                     rows, e, a, b, h_w = rows[keep], e[keep], a[keep], b[keep], h_w[keep]
+                    if np.ndim(grow):
+                        grow = grow[keep]
                     if len(rows) == 0:
                         continue
             h_t = h_w / dlen[rows]
