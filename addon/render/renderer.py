@@ -195,8 +195,13 @@ def _shadow_feature(volumes):
 
 def _meets_box(obj, origins, dirs):
     """Which rays meet the object's box ahead of their origin (undecidable cases count as
-    meeting)."""
-    tn, tf = qd.box_span(obj.to_object(origins), qd.transform(dirs, obj.Minv[:3, :3]), *obj.box)
+    meeting): against the world box around it where that is finite (no transform of the rays;
+    a looser box only keeps a few more rays)."""
+    lo, hi = obj.world_box()
+    if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+        tn, tf = qd.box_span(origins, dirs, lo, hi)
+    else:
+        tn, tf = qd.box_span(obj.to_object(origins), qd.transform(dirs, obj.Minv[:3, :3]), *obj.box)
     return ~((tf < tn) | (tf < 0))
 
 

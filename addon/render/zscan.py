@@ -148,23 +148,32 @@ class RayCoefficients:
         # reparametrise about the point of the ray closest to the object's centre
         self.tm = np.einsum("ij,ij->i", centre - self.o, self.d) / dd
         p0 = self.o + self.tm[:, None] * self.d
-        a, b, c = qd.ray_coefficients(obj.coef[None], p0, self.d)
-        self.base = np.stack([a[:, 0], b[:, 0], c[:, 0]], axis=1)
         perts = np.asarray(perts, dtype=np.int64)
+        # the base quadric and the perturbations in one product (up to CHUNK values at once)
+        step = max(1, self.CHUNK // max(1, len(perts)))
+        first = qd.ray_coefficients(np.concatenate([obj.coef[None], obj.pcoef[perts]]),
+                                    p0[:step], self.d[:step])
+        a, b, c = (x[:, 0] for x in first)
+        if n > step:
+            rest = qd.ray_coefficients(obj.coef[None], p0[step:], self.d[step:])
+            a, b, c = (np.concatenate([x, y[:, 0]]) for x, y in zip((a, b, c), rest))
+        self.base = np.stack([a, b, c], axis=1)
         self.K = 0
         self.A = self.B = self.C = self.amp = None
         # the hull of where F <= 0 can be along each ray, in u: F > 0 wherever the base quadric
         # is positive and no bulge (negative amplitude) is live, so {F <= 0} lies in the base's
         # chord united with the bulges' chords (unbounded where a quadric's is)
-        hull_lo, hull_hi = _chord(a[:, 0], b[:, 0], c[:, 0])
+        hull_lo, hull_hi = _chord(a, b, c)
         if len(perts):
             u_lo = (np.full(n, -np.inf) if t_lo is None else t_lo - self.tm)
             u_hi = (np.full(n, np.inf) if t_hi is None else t_hi - self.tm)
-            step = max(1, self.CHUNK // len(perts))
             parts = []
             for s0 in range(0, n, step):
                 sl = slice(s0, min(n, s0 + step))
-                A, B, C = qd.ray_coefficients(obj.pcoef[perts], p0[sl], self.d[sl])
+                if s0 == 0:
+                    A, B, C = (x[:, 1:] for x in first)
+                else:
+                    A, B, C = qd.ray_coefficients(obj.pcoef[perts], p0[sl], self.d[sl])
                 amp = np.broadcast_to(obj.amp[perts], A.shape)
                 disc = B * B - 4 * A * C
                 with np.errstate(divide="ignore", invalid="ignore"):
@@ -186,8 +195,10 @@ class RayCoefficients:
                 if hull_only:
                     continue
                 k = int(touch.sum(axis=1).max()) if touch.size else 0
-                if k == A.shape[1]:
-                    # some ray keeps them all: no compaction, the others' amplitudes zeroed
+                if 4 * k > 3 * A.shape[1]:
+                    # some ray keeps nearly all: no compaction (it would save less than it
+                    # costs), the others' amplitudes zeroed
+                    k = A.shape[1]
                     parts.append((A, B, C, np.where(touch, amp, 0.0), k))
                     continue
                 idx = np.argsort(~touch, axis=1, kind="stable")[:, :k]
