@@ -411,9 +411,16 @@ class _Renderer:
                 return
             pix, rgb_b, T_b, d_b, bstats = res
             processed[pix] = True
-            np.add.at(rgb_acc, pix, rgb_b)
-            np.add.at(T_acc, pix, T_b)
-            np.minimum.at(depth_acc, pix, d_b)
+            if st.spp == 1:
+                # one ray per pixel: a batch's pixels are distinct (ufunc.at is several times
+                # slower than indexed arithmetic)
+                rgb_acc[pix] += rgb_b
+                T_acc[pix] += T_b
+                depth_acc[pix] = np.minimum(depth_acc[pix], d_b)
+            else:
+                np.add.at(rgb_acc, pix, rgb_b)
+                np.add.at(T_acc, pix, T_b)
+                np.minimum.at(depth_acc, pix, d_b)
             for k, v in bstats.items():
                 self._stats[k] += v
 
