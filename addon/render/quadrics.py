@@ -114,11 +114,14 @@ def box_span(o, d, lo, hi):
     with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
         ta = (lo - o) / d
         tb = (hi - o) / d
+    t0 = np.minimum(ta, tb)
+    t1 = np.maximum(ta, tb)
     par = d == 0
-    inside = (o >= lo) & (o <= hi)
-    tmin = np.where(par, np.where(inside, -np.inf, np.inf), np.minimum(ta, tb)).max(axis=1)
-    tmax = np.where(par, np.where(inside, np.inf, -np.inf), np.maximum(ta, tb)).min(axis=1)
-    return tmin, tmax
+    if par.any():
+        inside = ((o >= lo) & (o <= hi))[par]
+        t0[par] = np.where(inside, -np.inf, np.inf)
+        t1[par] = np.where(inside, np.inf, -np.inf)
+    return t0.max(axis=1), t1.min(axis=1)
 
 
 def quadratic_range(a, b, c, u0, u1):

@@ -1,0 +1,35 @@
+"""Line-box slab test (quadrics.box_span) against sampling the line."""
+
+import numpy as np
+
+from fclouds import quadrics as qd
+
+
+def test_box_span_is_where_the_line_is_in_the_box():
+    """t in [tmin, tmax] exactly where o + t d lies in the box, by sampling t densely; lines
+    parallel to a slab (d = 0 there) inside it, outside it and exactly on its face included."""
+    rng = np.random.default_rng(8)
+    lo, hi = np.array([-1.0, -0.5, 0.0]), np.array([1.0, 2.0, 0.5])
+    n = 400
+    o = rng.uniform(-3, 3, (n, 3))
+    d = rng.normal(size=(n, 3))
+    d[:60, 0] = 0.0                      # parallel to the x slabs
+    d[60:90, 1:] = 0.0                   # along x only
+    o[:20, 0] = rng.uniform(-0.9, 0.9, 20)   # ... inside the x slab
+    o[20:30, 0] = lo[0]                  # ... exactly on its face (inside, closed box)
+    o[30:40, 0] = 1.5                    # ... outside it
+    tmin, tmax = qd.box_span(o, d, lo, hi)
+    t = np.linspace(-20, 20, 40001)
+    p = o[:, None, :] + t[None, :, None] * d[:, None, :]
+    inside = np.all((p >= lo) & (p <= hi), axis=2)
+    step = t[1] - t[0]
+    for i in range(n):
+        ti = t[inside[i]]
+        if len(ti) == 0:
+            # a miss, or a chord shorter than the sampling step
+            assert tmax[i] < tmin[i] or tmax[i] - tmin[i] < 2 * step
+            continue
+        assert tmin[i] <= ti.min() + 1e-12 and ti.max() <= tmax[i] + 1e-12
+        assert ti.min() - tmin[i] < step + 1e-9 and tmax[i] - ti.max() < step + 1e-9
+    assert np.all(tmax[30:40] < tmin[30:40])           # parallel and outside: never inside
+    assert inside[:30].any(axis=1).sum() > 5
