@@ -201,11 +201,15 @@ class RayCoefficients:
                     k = A.shape[1]
                     parts.append((A, B, C, np.where(touch, amp, 0.0), k))
                     continue
-                idx = np.argsort(~touch, axis=1, kind="stable")[:, :k]
-                keep = np.take_along_axis(touch, idx, 1)
-                parts.append((np.take_along_axis(A, idx, 1), np.take_along_axis(B, idx, 1),
-                              np.take_along_axis(C, idx, 1),
-                              np.where(keep, np.take_along_axis(amp, idx, 1), 0.0), k))
+                # each ray's live perturbations to its first slots, in order (the rest zero)
+                ri, ci = np.nonzero(touch)
+                slot = (np.cumsum(touch, axis=1) - 1)[ri, ci]
+
+                def pack(x):
+                    out = np.zeros((len(x), k))
+                    out[ri, slot] = x[ri, ci]
+                    return out
+                parts.append((pack(A), pack(B), pack(C), pack(amp), k))
             self.K = max((p[4] for p in parts), default=0)
             if self.K:
                 def pad(x):
