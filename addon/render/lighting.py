@@ -157,13 +157,19 @@ class _Grid:
 
     def _quad_table(self):
         """For every node (i, j, k) the four values tau[i, j|j+1, k|k+1] side by side (float32),
-        so a trilinear lookup is two gathers of four values instead of eight single ones."""
+        so a trilinear lookup is two gathers of four values instead of eight single ones.
+        Built when the grid is (``_accumulate``), in place: render threads only read it."""
         if self._quads is None:
             t = np.asarray(self.tau, dtype=np.float32)
-            tk = np.concatenate([t[:, :, 1:], t[:, :, -1:]], axis=2)
-            tj = np.concatenate([t[:, 1:, :], t[:, -1:, :]], axis=1)
-            tjk = np.concatenate([tk[:, 1:, :], tk[:, -1:, :]], axis=1)
-            self._quads = np.stack([t, tk, tj, tjk], axis=-1).reshape(-1, 4)
+            q = np.empty(t.shape + (4,), dtype=np.float32)
+            q[..., 0] = t
+            q[:, :, :-1, 1] = t[:, :, 1:]
+            q[:, :, -1, 1] = t[:, :, -1]
+            q[:, :-1, :, 2] = t[:, 1:, :]
+            q[:, -1, :, 2] = t[:, -1, :]
+            q[:, :-1, :, 3] = q[:, 1:, :, 1]
+            q[:, -1, :, 3] = q[:, -1, :, 1]
+            self._quads = q.reshape(-1, 4)
         return self._quads
 
     fine = None
@@ -499,6 +505,7 @@ class _Grid:
         self.tau = tau.reshape(nu, nv, nw)
         self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau)
         self.evaluated = evaluated + self.fine_evaluated
+        self._quad_table()
 
 
 def _run_pieces(fn, pieces, threads, cancel):
