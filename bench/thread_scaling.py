@@ -1,0 +1,83 @@
+"""How numpy work scales across this machine's cores: threads against processes.
+
+    .venv/bin/python bench/thread_scaling.py
+
+1. Single numpy operations (200 k float32 values) run 2n times in one thread and n times in
+   each of two threads: the ratio is what two render threads can gain on such an operation.
+2. The target cumulus at 320x180 rendered with one render thread, alone and as two processes
+   side by side (the hardware's own scaling, no GIL between them).
+BLAS is kept on one thread, as during renders."""
+
+import os
+import subprocess
+import sys
+import threading
+import time
+
+os.environ.setdefault("OPENBLAS_NUM_THREADS", "1")
+import numpy as np  # noqa: E402
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+
+
+def ops_scaling():
+    rng = np.random.default_rng(0)
+    n = 200000
+    a = rng.random(n).astype(np.float32)
+    b = rng.random(n).astype(np.float32)
+    idx = rng.integers(0, n, n)
+    m = a > 0.5
+    ops = {"a + b": lambda: a + b, "exp(a)": lambda: np.exp(a), "take": lambda: np.take(a, idx),
+           "a[mask]": lambda: a[m], "where": lambda: np.where(m, a, b),
+           "cumsum": lambda: np.cumsum(a), "repeat": lambda: np.repeat(idx[:1000] % 7, 30)}
+    print("operation      one thread x2n   two threads xn   speedup")
+    for name, f in ops.items():
+        f()
+        k = 200
+
+        def run(times):
+            for _ in range(times):
+                f()
+        t0 = time.perf_counter()
+        run(2 * k)
+        seq = time.perf_counter() - t0
+        ths = [threading.Thread(target=run, args=(k,)) for _ in range(2)]
+        t0 = time.perf_counter()
+        for t in ths:
+            t.start()
+        for t in ths:
+            t.join()
+        par = time.perf_counter() - t0
+        print(f"{name:12s} {seq * 1e3:12.1f} ms {par * 1e3:14.1f} ms {seq / par:9.2f}x")
+
+
+CHILD = r"""
+import sys, time
+sys.path.insert(0, %r)
+import scenes, fclouds
+sc = scenes.target(320, 180, tolerance=0.05); sc["render"]["threads"] = 1
+fclouds.render_scene(sc, base_dir=scenes.BASE_DIR)
+ts = []
+end = time.time() + 6
+while time.time() < end:
+    t0 = time.perf_counter(); fclouds.render_scene(sc, base_dir=scenes.BASE_DIR); ts.append(time.perf_counter() - t0)
+ts.sort(); print("%%.3f" %% ts[len(ts) // 2])
+"""
+
+
+def process_scaling():
+    code = CHILD % HERE
+
+    def start():
+        return subprocess.Popen([sys.executable, "-c", code], stdout=subprocess.PIPE, text=True)
+    alone = float(start().communicate()[0])
+    p1, p2 = start(), start()
+    pair = [float(p.communicate()[0]) for p in (p1, p2)]
+    print(f"target 320x180 tol 0.05, one render thread, median: alone {alone:.3f} s; "
+          f"two processes side by side {pair[0]:.3f} s and {pair[1]:.3f} s "
+          f"(throughput {2 * alone / max(pair):.2f}x of one)")
+
+
+if __name__ == "__main__":
+    ops_scaling()
+    process_scaling()
