@@ -422,6 +422,30 @@ def test_cancel_stops_the_render():
     assert not seen or max(seen) < 1.0
 
 
+def test_cancel_while_the_light_grids_are_built():
+    """The light grids are built in a worker thread while the cells are subdivided: cancelling
+    then stops the render, and cancel() is still only called from the calling thread."""
+    import threading
+    obj = ellipsoid((2, 1.5, 1), None, 3.0, edge=0.3)
+    sun = {"type": "sun", "direction": [0.3, 0.2, -1.0], "irradiance": 3.0}
+    scene = make_scene([obj], lights=[sun], render={"tolerance": 1e-3})
+    me = threading.get_ident()
+    callers = []
+
+    def cancel():
+        callers.append(threading.get_ident())
+        return len(callers) > 1
+
+    seen = []
+    with pytest.raises(RenderCancelled):
+        render_scene(scene, cancel=cancel, progress=seen.append)
+    assert set(callers) == {me}
+    assert not seen
+    # and without cancelling, the same scene renders (the grids were there for its samples)
+    res = render_scene(scene)
+    assert res.stats["light_grid_nodes"] > 0 and res.rgba[..., 3].max() > 0.5
+
+
 def test_empty_scene_is_background():
     scene = make_scene([], background=[0.1, 0.2, 0.3])
     res = render_scene(scene)

@@ -299,6 +299,7 @@ class _Renderer:
             self.occluder = np.where(np.isfinite(occ) & (occ > 0), occ, np.inf).ravel()
         self.volumes = [o for o in self.cscene.objects if o.kind == "volume"]
         self.rig = None
+        self._rig_args = None
         need_rig = self.st.lit or any(o.kind == "surface" and o.shading == "phong"
                                       for o in self.cscene.objects)
         if need_rig:
@@ -319,15 +320,8 @@ class _Renderer:
                 q["shadow_feature"] = feat
                 q["light_grid_nodes"] = 6e6 * min(8.0, max(1.0, 0.01 / max(self.st.tol, 1e-12)) ** 1.6)
             dens = self.cscene.sigma_world if self.volumes else None
-            lights = scene.get("lights", [])
-            self.rig = LightRig(lights, dens, box, q,
-                                opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
-                                cancel=cancel, span=_medium_span(self.cscene.objects))
-            self.rig_surfaces = self.rig
-            if self.cscene.surfaces and self.volumes:
-                self.rig_surfaces = LightRig(lights, dens, box, q, cancel=cancel,
-                                             span=_medium_span(self.volumes))
-            self.stats.update(self.rig.stats)
+            # built by _build_rig while run() subdivides
+            self._rig_args = (LightRig, scene.get("lights", []), dens, box, q)
         self.adaptive_steps = True
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
         self.stats["mode"] = "exact" if self.exact else "marched"
@@ -346,6 +340,18 @@ class _Renderer:
             self._stop.set()
             raise RenderCancelled("render cancelled")
 
+    def _build_rig(self):
+        """The light grids (in a worker thread: cancelled through self._stop)."""
+        LightRig, lights, dens, box, q = self._rig_args
+        stop = self._stop.is_set
+        self.rig = LightRig(lights, dens, box, q,
+                            opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
+                            cancel=stop, span=_medium_span(self.cscene.objects))
+        self.rig_surfaces = self.rig
+        if self.cscene.surfaces and self.volumes:
+            self.rig_surfaces = LightRig(lights, dens, box, q, cancel=stop,
+                                         span=_medium_span(self.volumes))
+
     # ------------------------------------------------------------------------------------------
     def run(self):
         cam, st = self.camera, self.st
@@ -354,9 +360,22 @@ class _Renderer:
         # costs more than the empty space it would skip
         min_depth = 0.0 if self.exact or not self.volumes else \
             2.0 * min(st.steps[o.index] for o in self.volumes)
-        leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats, min_depth=min_depth,
-                           cancel=self.check_cancel)
-        self.check_cancel()
+        # the light grids are built while the cells are subdivided (they are independent)
+        with ThreadPoolExecutor(1) as pool:
+            rig_job = pool.submit(self._build_rig) if self._rig_args is not None else None
+            try:
+                leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats,
+                                   min_depth=min_depth, cancel=self.check_cancel)
+                self.check_cancel()
+                while rig_job is not None and not rig_job.done():
+                    wait([rig_job], timeout=0.1)
+                    self.check_cancel()
+            except BaseException:
+                self._stop.set()            # the grids stop at their next poll
+                raise
+            if rig_job is not None:
+                rig_job.result()
+                self.stats.update(self.rig.stats)
         offsets = _subpixel(st.spp)
         W, H = cam.width, cam.height
         npx = W * H
