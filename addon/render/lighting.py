@@ -297,7 +297,7 @@ class _Grid:
                 F["offset"][j[r, c]]
         out[S] = np.minimum(np.einsum("nc,nc->n", w, tau), 1e4)
 
-    def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau):
+    def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
         the first point with density > 0 in the three cells up to the first steep cell's end (a
         scan, then bisection), the table tau at _FINE_M + 1 depths from there (midpoint rule, two
@@ -330,50 +330,69 @@ class _Grid:
         # first steep cell (nodes ks, ks + 1), or the first with any medium in the neighbours
         ks = np.where(steep_col[fc], np.argmax(steep[fc], axis=1), np.argmax(dt[fc] > 0, axis=1))
         klo = np.maximum(ks - 2, 0)
-        co, cd = col_o[fc], col_d[fc]
-        s_lo = t0 + klo * ht
-        s_hi = t0 + (ks + 1) * ht
-        cnt = 0
+        def tables(g0, g1):
+            """Entries and tables of the columns fc[g0:g1] (those with a genuine entry)."""
+            fcp, ksp, klop = fc[g0:g1], ks[g0:g1], klo[g0:g1]
+            co, cd = col_o[fcp], col_d[fcp]
+            s_lo = t0 + klop * ht
+            s_hi = t0 + (ksp + 1) * ht
+            cnt = 0
 
-        def sig(t, rows=None):
-            nonlocal cnt
-            o = co if rows is None else co[rows]
-            dd = cd if rows is None else cd[rows]
-            cnt += len(t)
-            return dens(o + t[:, None] * dd)
+            def sig(t, rows=None):
+                nonlocal cnt
+                o = co if rows is None else co[rows]
+                dd = cd if rows is None else cd[rows]
+                cnt += len(t)
+                return dens(o + t[:, None] * dd)
 
-        grid = s_lo[:, None] + (s_hi - s_lo)[:, None] * (np.arange(_FINE_SCAN + 1) / _FINE_SCAN)
-        pos = np.stack([sig(grid[:, m]) > 0 for m in range(_FINE_SCAN + 1)], axis=1)
-        found = pos.any(axis=1)
-        m1 = np.argmax(pos, axis=1)
-        b = grid[np.arange(len(fc)), m1]
-        a = grid[np.arange(len(fc)), np.maximum(m1 - 1, 0)]
-        need = np.nonzero(found & (m1 > 0))[0]
-        for _ in range(_FINE_BISECT):
-            if cancel is not None and cancel():
-                raise RenderCancelled()
-            mid = 0.5 * (a[need] + b[need])
-            inside = sig(mid, need) > 0
-            b[need] = np.where(inside, mid, b[need])
-            a[need] = np.where(inside, a[need], mid)
-        # a genuine entry: no medium at the start of the window (else the steep rise lies inside
-        # the medium and the shift model does not apply: such columns keep trilinear lookups)
-        keep = np.nonzero(found & (m1 > 0))[0]
-        fc, ks, klo, co, cd, e = fc[keep], ks[keep], klo[keep], co[keep], cd[keep], b[keep]
-        tau_pre = tf[fc, klo].astype(np.float64)
-        # window: to the node after tau saturates, at most _FINE_CELLS cells
-        sat = tf[fc] >= (tau_pre + _FINE_SAT)[:, None]
-        ksat = np.where(sat.any(axis=1), np.argmax(sat, axis=1), nw - 1)
-        D = np.clip(t0 + (ksat + 1) * ht - e, 0.25 * ht, _FINE_CELLS * ht)
-        dl = D / _FINE_M
-        ds = dl * np.linalg.norm(cd, axis=1) / 2
-        table = np.zeros((len(fc), _FINE_M + 1))
-        acc = tau_pre.copy()
-        table[:, 0] = acc
-        for m in range(_FINE_M):
-            for off in (0.25, 0.75):
-                acc += sig(e + (m + off) * dl) * ds
-            table[:, m + 1] = np.minimum(acc, 1e4)
+            grid = s_lo[:, None] + (s_hi - s_lo)[:, None] * (np.arange(_FINE_SCAN + 1) / _FINE_SCAN)
+            pos = np.stack([sig(grid[:, m]) > 0 for m in range(_FINE_SCAN + 1)], axis=1)
+            found = pos.any(axis=1)
+            m1 = np.argmax(pos, axis=1)
+            b = grid[np.arange(len(fcp)), m1]
+            a = grid[np.arange(len(fcp)), np.maximum(m1 - 1, 0)]
+            need = np.nonzero(found & (m1 > 0))[0]
+            for _ in range(_FINE_BISECT):
+                if stop():
+                    raise RenderCancelled()
+                mid = 0.5 * (a[need] + b[need])
+                inside = sig(mid, need) > 0
+                b[need] = np.where(inside, mid, b[need])
+                a[need] = np.where(inside, a[need], mid)
+            # a genuine entry: no medium at the start of the window (else the steep rise lies
+            # inside the medium and the shift model does not apply: such columns keep trilinear
+            # lookups)
+            keep = np.nonzero(found & (m1 > 0))[0]
+            fcp, klop, co, cd, e = fcp[keep], klop[keep], co[keep], cd[keep], b[keep]
+            tau_pre = tf[fcp, klop].astype(np.float64)
+            # window: to the node after tau saturates, at most _FINE_CELLS cells
+            sat = tf[fcp] >= (tau_pre + _FINE_SAT)[:, None]
+            ksat = np.where(sat.any(axis=1), np.argmax(sat, axis=1), nw - 1)
+            D = np.clip(t0 + (ksat + 1) * ht - e, 0.25 * ht, _FINE_CELLS * ht)
+            dl = D / _FINE_M
+            ds = dl * np.linalg.norm(cd, axis=1) / 2
+            table = np.zeros((len(fcp), _FINE_M + 1))
+            acc = tau_pre.copy()
+            table[:, 0] = acc
+            for m in range(_FINE_M):
+                for off in (0.25, 0.75):
+                    acc += sig(e + (m + off) * dl) * ds
+                table[:, m + 1] = np.minimum(acc, 1e4)
+            return fcp, e, table, dl, cnt
+
+        # the columns in one group per thread, of at least 1024 columns (in several threads
+        # only the calling thread polls cancel, between groups)
+        parts = max(1, min(threads, len(fc) // 1024))
+
+        def stop():
+            return parts <= 1 and cancel is not None and cancel()
+        cuts = np.linspace(0, len(fc), parts + 1).astype(np.int64)
+        res = _run_pieces(tables, list(zip(cuts[:-1], cuts[1:])), parts, cancel)
+        fc = np.concatenate([r[0] for r in res])
+        e = np.concatenate([r[1] for r in res])
+        table = np.concatenate([r[2] for r in res])
+        dl = np.concatenate([r[3] for r in res])
+        cnt = sum(r[4] for r in res)
         ek = (e - t0) / ht
         dk = dl / ht
         index = np.full(nu * nv, -1, dtype=np.int64)
@@ -503,7 +522,7 @@ class _Grid:
         pieces = list(zip(bounds[:-1], bounds[1:]))
         evaluated = sum(_run_pieces(group, pieces, threads, cancel))
         self.tau = tau.reshape(nu, nv, nw)
-        self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau)
+        self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads)
         self.evaluated = evaluated + self.fine_evaluated
         self._quad_table()
 
