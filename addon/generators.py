@@ -28,8 +28,10 @@ look of the texture do not depend on the size. Layout rules, by kind:
 * stratus: a wide, thin ellipsoid sheet with broad low undulations on top and a few carving
   (positive-amplitude) holes; clipped flat below.
 * cirrus: a thin base cancelled by a broad carving dent (the base alone has no density), with
-  long, narrow, separate wisps rotated about Z around one streak direction (near local X) that
-  carry all the density; fine inverse noise stretched 8x along X (fibres along the streaks).
+  long, narrow, separate wisps along one streak direction (near local X) that carry all the
+  density, each a chain of overlapping segments that runs straight and curls off at its tail (a
+  mares' tail hook), thinning towards it; fine inverse noise stretched 8x along X (fibres
+  along the streaks).
 * fog bank: a wide low dome sitting on the ground (base_z = 0 at the object origin), soft edge,
   low density; it also sets up a layered atmosphere near the ground.
 * smoke puff: a ball with bumps all around it (no flat base), grey albedo, finer noise.
@@ -273,15 +275,27 @@ def _cirrus(rng):
     along = np.array([math.cos(streak), math.sin(streak), 0.0])
     across = np.array([-math.sin(streak), math.cos(streak), 0.0])
     perts = [_pert("dent", (0.0, 0.0, 0.0), 2.0 * radii, 2.0)]
-    n = 7
+    # each wisp a chain of overlapping thin segments along a path that runs straight, then
+    # curls off to one side at its tail (the hook of a mares' tail), thinning towards the tail
+    n, k = 6, 5
+    side = 1.0 if rng.random() < 0.5 else -1.0     # the wind shear curls every tail one way
     for i in range(n):
         t = (i / (n - 1) - 0.5) * 2.0 + rng.uniform(-0.12, 0.12)
-        c = along * rng.uniform(-0.5, 0.5) + across * t * 0.45 + np.array(
+        p = along * rng.uniform(-0.75, -0.5) + across * t * 0.45 + np.array(
             [0.0, 0.0, rng.uniform(-0.02, 0.03)])
-        length = rng.uniform(0.7, 1.2)
-        br = (length, rng.uniform(0.08, 0.12), rng.uniform(0.09, 0.12))
-        perts.append(_pert(f"wisp.{i:03d}", c, br, -rng.uniform(2.2, 3.2),
-                           rotation_z=streak + rng.uniform(-0.12, 0.12)))
+        head = streak + rng.uniform(-0.1, 0.1)
+        hook = side * rng.uniform(0.25, 0.45)
+        seg = rng.uniform(0.3, 0.36)            # half-length of a segment
+        w0 = rng.uniform(0.09, 0.12)
+        amp = rng.uniform(2.2, 3.2)
+        for j in range(k):
+            f = j / (k - 1)
+            ang = head + hook * f * f
+            d = np.array([math.cos(ang), math.sin(ang), 0.0])
+            w = w0 * (1.0 - 0.55 * f)
+            perts.append(_pert(f"wisp.{i:03d}.{j}", p + d * seg, (seg, w, w), -amp * (1.0 - 0.25 * f),
+                               rotation_z=ang))
+            p = p + d * (0.6 * seg)
     # fine noise across the wisps (features ~1/16 of the base size, well inside a wisp's width)
     # stretched 8x along them: fibres
     mat = _material(density=12.0, edge=0.6, albedo=[0.97, 0.97, 1.0], texture_mode="INVERSE",

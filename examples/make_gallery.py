@@ -50,7 +50,7 @@ SHOTS = {
                               sun=SUN, sun_strength=20.0, sky=SKY),
     "STRATUS": dict(seed=1, size=2.0, elev=-20.0, azim=0.0, fov=35.0, fill=0.9,
                     sun=(0.3, 0.3, -0.9), sun_strength=15.0, sky=(0.12, 0.16, 0.24)),
-    "CIRRUS": dict(seed=1, size=2.0, elev=-75.0, azim=0.0, fov=40.0, fill=0.7,
+    "CIRRUS": dict(seed=1, size=2.0, elev=-75.0, azim=0.0, fov=40.0, fill=0.5,
                    sun=(0.6, 0.6, -0.5), sun_strength=20.0, sky=(0.04, 0.12, 0.42)),
     "FOG_BANK": dict(seed=1, size=2.0, elev=4.0, azim=0.0, fov=35.0, fill=0.8,
                      sun=(0.7, 0.3, -0.5), sun_strength=15.0, sky=(0.10, 0.16, 0.30),

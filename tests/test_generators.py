@@ -224,3 +224,29 @@ def test_cirrus_density_only_in_the_wisps(seed):
         d = (g.field(radii, perts, line) < 0).astype(int)
         best = max(best, int((np.diff(d) == 1).sum()))
     assert best >= 3
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2, 5])
+def test_cirrus_wisps_are_hooked_tapering_chains(seed):
+    """Each wisp is a chain of overlapping segments: straight at its head, curling off at its
+    tail the same way for every wisp (one wind shear), thinner towards the tail; neighbouring
+    segments overlap, so a chain is one streak."""
+    spec = g.generate("CIRRUS", seed=seed, size=2.0)
+    chains = {}
+    for p in spec["perturbations"]:
+        if p["name"].startswith("wisp"):
+            chains.setdefault(p["name"].split(".")[1], []).append(p)
+    assert len(chains) >= 4
+    turns = []
+    for segs in chains.values():
+        segs.sort(key=lambda p: int(p["name"].split(".")[2]))
+        assert len(segs) >= 4
+        w = [p["radii"][1] for p in segs]
+        assert all(a > b for a, b in zip(w, w[1:]))                      # tapering
+        ang = [p["rotation_z"] for p in segs]
+        turns.append(ang[-1] - ang[0])
+        assert abs(ang[1] - ang[0]) < abs(ang[-1] - ang[-2])             # curls at the tail
+        for a, b in zip(segs, segs[1:]):
+            gap = np.linalg.norm(np.subtract(b["center"], a["center"]))
+            assert gap < a["radii"][0] + b["radii"][0]                   # overlapping
+    assert all(t > 0.1 for t in turns) or all(t < -0.1 for t in turns)  # one way
