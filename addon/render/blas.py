@@ -20,11 +20,6 @@ import threading
 
 import numpy as np
 
-_lock = threading.Lock()
-_depth = 0           # renders running now (threads): the count is restored when the last ends
-_saved = []
-
-
 def _controls():
     """(get, set) thread-count functions of every OpenBLAS the process has loaded."""
     paths = set()
@@ -55,27 +50,50 @@ def _controls():
     return found
 
 
-@contextlib.contextmanager
-def single_threaded_blas():
-    """Run the body with numpy's BLAS on one thread (nested and concurrent uses share one
-    setting; the count before the first is restored after the last)."""
-    global _depth, _saved
-    with _lock:
-        if _depth == 0:
-            try:
-                controls = _controls()
-                _saved = [(put, get()) for get, put in controls]
-                for put, _ in _saved:
-                    put(1)
-            except Exception:       # noqa: BLE001 - an unknown BLAS is left as it is
-                _saved = []
-        _depth += 1
-    try:
-        yield
-    finally:
-        with _lock:
-            _depth -= 1
-            if _depth == 0:
-                for put, n in _saved:
-                    put(max(int(n), 1))
-                _saved = []
+class HeldSetting:
+    """A process-wide setting held while any render runs: ``apply()`` when the first starts,
+    ``release(state)`` (state = what apply returned) when the last one ends; nested and
+    concurrent renders share it.  Calling the object gives the context manager."""
+
+    def __init__(self, apply, release):
+        self._apply, self._release = apply, release
+        self._lock = threading.Lock()
+        self._depth = 0
+        self._state = None
+
+    @contextlib.contextmanager
+    def __call__(self):
+        with self._lock:
+            if self._depth == 0:
+                try:
+                    self._state = self._apply()
+                except Exception:       # noqa: BLE001 - what cannot be set is left as it is
+                    self._state = None
+            self._depth += 1
+        try:
+            yield
+        finally:
+            with self._lock:
+                self._depth -= 1
+                if self._depth == 0 and self._state is not None:
+                    try:
+                        self._release(self._state)
+                    finally:
+                        self._state = None
+
+
+def _blas_to_one():
+    saved = [(put, get()) for get, put in _controls()]
+    for put, _ in saved:
+        put(1)
+    return saved
+
+
+def _blas_restore(saved):
+    for put, n in saved:
+        put(max(int(n), 1))
+
+
+#: ``with single_threaded_blas():`` runs the body with numpy's BLAS on one thread (the count
+#: before the first of nested or concurrent uses is restored after the last)
+single_threaded_blas = HeldSetting(_blas_to_one, _blas_restore)

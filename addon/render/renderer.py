@@ -27,6 +27,7 @@ from .errors import RenderCancelled
 from .objects import compile_scene
 from .subdivision import subdivide
 from . import quadrics as qd, zscan
+from .allocator import reuse_freed_memory
 from .blas import single_threaded_blas
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
@@ -1090,5 +1091,5 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
 
     occluder_depth: optional (H, W) camera depths of opaque geometry rendered elsewhere (e.g. the
     Blender scene): each ray ends there, so only what lies in front of it is in the result."""
-    with single_threaded_blas():
+    with single_threaded_blas(), reuse_freed_memory():
         return _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth).run()
