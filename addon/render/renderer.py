@@ -202,8 +202,13 @@ def _meets_box(obj, origins, dirs):
     if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
         tn, tf = qd.box_span(origins, dirs, lo, hi)
     else:
-        tn, tf = qd.box_span(obj.to_object(origins), qd.transform(dirs, obj.Minv[:3, :3]), *obj.box)
+        tn, tf = _object_box_span(obj, origins, dirs)
     return ~((tf < tn) | (tf < 0))
+
+
+def _object_box_span(obj, origins, dirs):
+    """Parameter range of world rays inside the object's own (object-space) box."""
+    return qd.box_span(obj.to_object(origins), qd.transform(dirs, obj.Minv[:3, :3]), *obj.box)
 
 
 # objects with more bulges than this bound their light-grid columns by their box: solving every
@@ -221,8 +226,7 @@ def _medium_span(objs):
         for obj in objs:
             bulges = np.nonzero(obj.amp < 0)[0] if obj.npert else np.zeros(0, np.int64)
             if len(bulges) > SPAN_MAX_BULGES:
-                a, b = qd.box_span(obj.to_object(origins), qd.transform(dirs, obj.Minv[:3, :3]),
-                                   *obj.box)
+                a, b = _object_box_span(obj, origins, dirs)
             else:
                 rc = zscan.RayCoefficients(obj, origins, dirs, bulges, hull_only=True)
                 a, b = rc.clip0, rc.clip1
