@@ -32,12 +32,13 @@ import math
 import numpy as np
 
 from .errors import RenderCancelled
+from .indexing import ranges
 from .quadrics import box_span, transform
 
 __all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
 
 MAX_G = 0.999               # |g| is clamped to this (|g| = 1 is a Dirac)
-_BATCH = 1 << 18            # density evaluations per call while building grids
+_GROUP = 1 << 16            # density evaluations per call while building grids (cache-sized)
 # entry tables (dense media, see _Grid._fine_lookup): a column whose optical depth rises by more
 # than fine_dtau across one cell (entry_threshold(tolerance)) gets a table from where it enters
 _FINE_M = 24                # intervals of a table
@@ -330,6 +331,13 @@ class _Grid:
         # first steep cell (nodes ks, ks + 1), or the first with any medium in the neighbours
         ks = np.where(steep_col[fc], np.argmax(steep[fc], axis=1), np.argmax(dt[fc] > 0, axis=1))
         klo = np.maximum(ks - 2, 0)
+        # the columns in one group per thread, of at least 1024 columns (in several threads
+        # only the calling thread polls cancel, between groups)
+        parts = max(1, min(threads, len(fc) // 1024))
+
+        def stop():
+            return parts <= 1 and cancel is not None and cancel()
+
         def tables(g0, g1):
             """Entries and tables of the columns fc[g0:g1] (those with a genuine entry)."""
             fcp, ksp, klop = fc[g0:g1], ks[g0:g1], klo[g0:g1]
@@ -380,12 +388,6 @@ class _Grid:
                 table[:, m + 1] = np.minimum(acc, 1e4)
             return fcp, e, table, dl, cnt
 
-        # the columns in one group per thread, of at least 1024 columns (in several threads
-        # only the calling thread polls cancel, between groups)
-        parts = max(1, min(threads, len(fc) // 1024))
-
-        def stop():
-            return parts <= 1 and cancel is not None and cancel()
         cuts = np.linspace(0, len(fc), parts + 1).astype(np.int64)
         res = _run_pieces(tables, list(zip(cuts[:-1], cuts[1:])), parts, cancel)
         fc = np.concatenate([r[0] for r in res])
@@ -497,10 +499,10 @@ class _Grid:
             m0 = np.clip(np.floor((cmin - t0) / ht * substeps - 0.5) - 1, 0, ms).astype(np.int64)
             m1 = np.clip(np.ceil((cmax - t0) / ht * substeps - 0.5) + 2, 0, ms).astype(np.int64)
         cnt = np.maximum(m1 - m0, 0)
-        # groups of whole columns, about _BATCH samples each (at most one per thread when that
-        # is fewer: large calls let the threads run side by side)
+        # groups of whole columns, about _GROUP samples each (2^18 ran slower: out of cache), or
+        # one per thread when that is fewer (large calls let the threads run side by side)
         total = int(cnt.sum())
-        size = max(4096, min(65536, -(-total // max(1, threads))))
+        size = max(4096, min(_GROUP, -(-total // max(1, threads))))
         cum = np.cumsum(cnt)
         cuts = np.searchsorted(cum, np.arange(size, total, size), side="left") + 1
         bounds = np.unique(np.concatenate([[0], cuts, [len(cols)]]))
@@ -509,7 +511,7 @@ class _Grid:
             c = np.arange(g0, g1)
             n = cnt[c]
             ci = np.repeat(c, n)
-            m = np.repeat(m0[c], n) + (np.arange(int(n.sum())) - np.repeat(np.cumsum(n) - n, n))
+            m = ranges(m0[c], m0[c] + n)
             k = m // substeps + 1
             t = t0 + (k - 1 + offs[m % substeps]) * ht
             ok = (t >= cmin[ci]) & (t <= cmax[ci])

@@ -247,7 +247,8 @@ class CompiledObject:
         v = ph @ self.coef
         if not self.npert:
             return v
-        if self.npert < self.BRICK_MIN_PERTS or len(p) * self.npert < 65536 or not np.all(np.isfinite(self.box[0])):
+        if (self.npert < self.BRICK_MIN_PERTS or len(p) * self.npert < 65536
+                or not np.all(np.isfinite(self.box[0]))):
             q = np.maximum(ph @ self.pcoef.T, 0.0)
             return v + (q * q * q) @ self.amp
         lo, size, lists = self._brick_lists()

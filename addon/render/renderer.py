@@ -24,6 +24,7 @@ import numpy as np
 from .atmosphere import Atmosphere
 from .camera import Camera
 from .errors import RenderCancelled
+from .indexing import ranges
 from .objects import compile_scene
 from .subdivision import subdivide
 from . import quadrics as qd, zscan
@@ -263,18 +264,11 @@ def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
     return pix, sidx, x, y, start, count
 
 
-def _ranges(starts, ends):
-    """Concatenation of the index ranges [starts[i], ends[i])."""
-    cnt = ends - starts
-    return np.repeat(starts - (np.cumsum(cnt) - cnt), cnt) + np.arange(cnt.sum())
-
-
 def _segment_rays(cell, tile_of_leaf, tile0, rstart, rcount):
     """(ray, cell) items: every ray of each cell's tile."""
     tl = tile_of_leaf[cell] - tile0
     cnt = rcount[tl]
-    r = np.repeat(rstart[tl], cnt) + (np.arange(cnt.sum()) - np.repeat(np.cumsum(cnt) - cnt, cnt))
-    return r, np.repeat(np.arange(len(cell)), cnt)
+    return ranges(rstart[tl], rstart[tl] + cnt), np.repeat(np.arange(len(cell)), cnt)
 
 
 class _Renderer:
@@ -308,7 +302,6 @@ class _Renderer:
         need_rig = self.st.lit or any(o.kind == "surface" and o.shading == "phong"
                                       for o in self.cscene.objects)
         if need_rig:
-            from .lighting import LightRig
             # light grids over the volumes: for volume samples they hold opaque surfaces too
             # (surfaces shadow clouds); surfaces are shaded with a grid of the volumes alone,
             # their shadows from opaque objects being traced exactly (_surface_visibility)
@@ -326,7 +319,7 @@ class _Renderer:
                 q["light_grid_nodes"] = 6e6 * min(8.0, max(1.0, 0.01 / max(self.st.tol, 1e-12)) ** 1.6)
             dens = self.cscene.sigma_world if self.volumes else None
             # built by _build_rig while run() subdivides
-            self._rig_args = (LightRig, scene.get("lights", []), dens, box, q)
+            self._rig_args = (scene.get("lights", []), dens, box, q)
         self.adaptive_steps = True
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
         self.stats["mode"] = "exact" if self.exact else "marched"
@@ -347,7 +340,8 @@ class _Renderer:
 
     def _build_rig(self):
         """The light grids (in a worker thread: cancelled through self._stop)."""
-        LightRig, lights, dens, box, q = self._rig_args
+        from .lighting import LightRig
+        lights, dens, box, q = self._rig_args
         stop = self._stop.is_set
         self.rig = LightRig(lights, dens, box, q,
                             opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
@@ -505,7 +499,7 @@ class _Renderer:
         t_stop = np.full(n, cam.far)
         if self.occluder is not None:
             t_stop = np.minimum(t_stop, self.occluder[pix])
-        bpairs = pair_order[_ranges(pstart[bleaves], pstart[bleaves + 1])]
+        bpairs = pair_order[ranges(pstart[bleaves], pstart[bleaves + 1])]
         ctx = dict(origins=origins, dirs=dirs, dlen=film.dlen, jit=jit, rstart=rstart,
                    rcount=rcount, tile0=bi * tiles_per_batch, film=film)
         hits = self._surface_hits(ctx, bpairs, t_stop)
@@ -538,14 +532,14 @@ class _Renderer:
         L = self.leaves
         op = pairs[L.pair_obj[pairs] == oi]
         if obj.npert:
-            tsel = self.trip_order[_ranges(self.tstart[op], self.tstart[op + 1])]
+            tsel = self.trip_order[ranges(self.tstart[op], self.tstart[op + 1])]
             perts = np.unique(L.trip_pert[tsel])
         else:
             perts = np.zeros(0, np.int64)
         # only the rays of the tiles where the object has cells
         tl = np.unique(self.tile_of_leaf[L.pair_cell[op]]) - ctx["tile0"]
         if len(perts) <= 48 or len(tl) < 2:
-            rows = _ranges(ctx["rstart"][tl], ctx["rstart"][tl] + ctx["rcount"][tl])
+            rows = ranges(ctx["rstart"][tl], ctx["rstart"][tl] + ctx["rcount"][tl])
             # only the rays that meet the object's box (a tile's cells hold it somewhere in the
             # tile's frustum, not on every ray)
             rows = rows[_meets_box(obj, ctx["origins"][rows], ctx["dirs"][rows])]

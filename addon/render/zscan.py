@@ -84,23 +84,30 @@ def decay_factor(beta, tau):
     return _sinhc(f32(0.5) * (tau + beta)) / _sinhc(f32(0.5) * tau)
 
 
+def _quadratic_roots(a, b, c):
+    """(discriminant, smaller root, larger root) of a u^2 + b u + c (arrays; the roots are
+    meaningless where the discriminant is negative or a = 0), without cancellation:
+    q = -(b + sign(b) sqrt(disc)) / 2, roots q/a and c/q."""
+    disc = b * b - 4.0 * a * c
+    with np.errstate(divide="ignore", invalid="ignore"):
+        sq = np.sqrt(np.maximum(disc, 0.0))
+        q = -0.5 * (b + np.where(b >= 0, sq, -sq))
+        r1 = q / a
+        r2 = np.where(q != 0, c / q, r1)
+    return disc, np.minimum(r1, r2), np.maximum(r1, r2)
+
+
 def _chord(a, b, c):
     """Where a u^2 + b u + c <= 0 along each ray, as a hull [lo, hi] (lo > hi: nowhere;
     infinite ends where the set is unbounded)."""
     n = len(a)
     lo = np.full(n, -np.inf)
     hi = np.full(n, np.inf)
-    disc = b * b - 4.0 * a * c
+    disc, r_lo, r_hi = _quadratic_roots(a, b, c)
     pos = a > 0
-    with np.errstate(divide="ignore", invalid="ignore"):
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        # the root pair without cancellation: q = -(b + sign(b) sq) / 2, roots q/a and c/q
-        q = -0.5 * (b + np.where(b >= 0, sq, -sq))
-        r1 = q / a
-        r2 = np.where(q != 0, c / q, r1)
     meet = pos & (disc >= 0)
-    lo = np.where(meet, np.minimum(r1, r2), lo)
-    hi = np.where(meet, np.maximum(r1, r2), hi)
+    lo = np.where(meet, r_lo, lo)
+    hi = np.where(meet, r_hi, hi)
     none = (pos & (disc < 0)) | ((a == 0) & (b == 0) & (c > 0))
     lo = np.where(none, np.inf, lo)
     hi = np.where(none, -np.inf, hi)
@@ -175,13 +182,7 @@ class RayCoefficients:
                 else:
                     A, B, C = qd.ray_coefficients(obj.pcoef[perts], p0[sl], self.d[sl])
                 amp = np.broadcast_to(obj.amp[perts], A.shape)
-                disc = B * B - 4 * A * C
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    sq = np.sqrt(np.maximum(disc, 0.0))
-                    r1 = (-B + sq) / (2 * A)
-                    r2 = (-B - sq) / (2 * A)
-                lo_r = np.minimum(r1, r2)
-                hi_r = np.maximum(r1, r2)
+                disc, lo_r, hi_r = _quadratic_roots(A, B, C)
                 # A < 0: support is [lo_r, hi_r] (empty without real roots); otherwise unbounded
                 touch = np.where(A < 0, (disc > 0) & (hi_r > u_lo[sl, None]) & (lo_r < u_hi[sl, None]),
                                  ~((A == 0) & (B == 0) & (C <= 0)))
