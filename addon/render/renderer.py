@@ -378,9 +378,20 @@ class _Renderer:
         offsets = _subpixel(st.spp)
         W, H = cam.width, cam.height
         npx = W * H
-        rgb_acc = np.zeros((npx, 3))
-        T_acc = np.zeros(npx)
-        depth_acc = np.full(npx, np.inf)
+        one = st.spp == 1
+        if one:
+            # one ray per pixel: each pixel is written once, straight into the float32 outputs
+            # (pixels no batch renders see the background: alpha 0, T 1, depth 1e10)
+            rgba = np.empty((npx, 4), dtype=np.float32)
+            rgba[:, :3] = 0.0 if st.film_transparent else st.background
+            rgba[:, 3] = 0.0
+            T_out = np.ones(npx, dtype=np.float32)
+            depth_out = np.full(npx, 1e10, dtype=np.float32)
+        else:
+            rgb_acc = np.zeros((npx, 3))
+            T_acc = np.zeros(npx)
+            depth_acc = np.full(npx, np.inf)
+            processed = np.zeros(npx, dtype=bool)
         leaf = st.leaf
         ntx = (W + leaf - 1) // leaf
         nty = (H + leaf - 1) // leaf
@@ -406,7 +417,6 @@ class _Renderer:
         self.trip_order = np.argsort(leaves.trip_pair, kind="stable")
         self.tstart = np.searchsorted(leaves.trip_pair[self.trip_order],
                                       np.arange(len(leaves.pair_cell) + 1))
-        processed = np.zeros(npx, dtype=bool)
         # tiles without cells see the background straight through: filled at the end, unless
         # the atmosphere has something to add along their rays
         tile_empty = self.atm.active
@@ -430,14 +440,14 @@ class _Renderer:
             if res is None:
                 return
             pix, rgb_b, T_b, d_b, bstats = res
-            processed[pix] = True
-            if st.spp == 1:
-                # one ray per pixel: a batch's pixels are distinct (ufunc.at is several times
-                # slower than indexed arithmetic)
-                rgb_acc[pix] += rgb_b
-                T_acc[pix] += T_b
-                depth_acc[pix] = np.minimum(depth_acc[pix], d_b)
+            if one:
+                # a batch's pixels are distinct and no other batch has them
+                rgba[pix, :3] = rgb_b
+                rgba[pix, 3] = 1.0 - T_b
+                T_out[pix] = T_b
+                depth_out[pix] = np.where(np.isfinite(d_b), d_b, 1e10)
             else:
+                processed[pix] = True
                 np.add.at(rgb_acc, pix, rgb_b)
                 np.add.at(T_acc, pix, T_b)
                 np.minimum.at(depth_acc, pix, d_b)
@@ -470,19 +480,21 @@ class _Renderer:
                     for f in pending:
                         f.cancel()
                     raise
-        T_acc[~processed] = st.spp        # tiles with nothing in them
-        if not st.film_transparent:
-            rgb_acc[~processed] = st.spp * st.background
-        rgb = rgb_acc / st.spp
-        T = T_acc / st.spp
-        alpha = 1.0 - T
-        rgba = np.concatenate([rgb, alpha[:, None]], axis=1).reshape(H, W, 4).astype(np.float32)
-        depth = np.where(np.isfinite(depth_acc), depth_acc, 1e10).reshape(H, W).astype(np.float32)
+        if not one:
+            T_acc[~processed] = st.spp        # tiles with nothing in them
+            if not st.film_transparent:
+                rgb_acc[~processed] = st.spp * st.background
+            rgb = rgb_acc / st.spp
+            T = T_acc / st.spp
+            rgba = np.concatenate([rgb, (1.0 - T)[:, None]], axis=1).astype(np.float32)
+            T_out = T.astype(np.float32)
+            depth_out = np.where(np.isfinite(depth_acc), depth_acc, 1e10).astype(np.float32)
         self._stats["seconds"] = time.perf_counter() - self.t_start
         self._stats["threads"] = self.threads
         if self.progress is not None:
             self.progress(1.0)
-        return RenderResult(rgba, depth, T.reshape(H, W).astype(np.float32), self._stats)
+        return RenderResult(rgba.reshape(H, W, 4), depth_out.reshape(H, W), T_out.reshape(H, W),
+                            self._stats)
 
     def _render_batch(self, bi, b_tiles, bleaves, tiles_per_batch, ntx, offsets, pair_order,
                       pstart):
