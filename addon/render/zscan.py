@@ -628,14 +628,16 @@ class Film:
 
     def finish(self, far, background, film_transparent):
         """Atmosphere up to the far distance, then the background seen through everything."""
+        if self.atm is None:
+            if not film_transparent:
+                # every ray at once (rays done add nothing): cheaper than gathering the others
+                self.rgb += np.where(self.done, 0.0, self.T)[:, None] * np.asarray(background)
+            return
         alive = np.nonzero(~self.done)[0]
-        farr = np.full(len(alive), far)
-        self.gap_to(alive, farr)
+        self.gap_to(alive, np.full(len(alive), far))
         if not film_transparent:
-            f = np.ones(len(alive))
-            if self.atm is not None:
-                f = self.atm.transmittance(self.origins[alive], self.udirs[alive],
-                                           far * self.dlen[alive])
+            f = self.atm.transmittance(self.origins[alive], self.udirs[alive],
+                                       far * self.dlen[alive])
             self.rgb[alive] += (self.T[alive] * f)[:, None] * background
 
     def _weights(self, rows, ta, tb, sigma, L, tau):
