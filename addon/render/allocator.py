@@ -14,6 +14,7 @@ neither (0.21-0.24 s).  Other C libraries (macOS, Windows, musl) are left as the
 
 import ctypes
 import ctypes.util
+import functools
 
 from .blas import HeldSetting
 
@@ -23,8 +24,10 @@ RENDER_TRIM_THRESHOLD = 256 << 20
 IDLE_TRIM_THRESHOLD = 64 << 20
 
 
+@functools.lru_cache(maxsize=None)
 def _libc():
-    """glibc, or None (no mallopt / malloc_trim)."""
+    """glibc, or None (no mallopt / malloc_trim); looked up once (find_library runs ldconfig
+    in a subprocess: ~2 ms a render, more in a large process)."""
     try:
         lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
     except OSError:

@@ -14,14 +14,17 @@ left as it is.  The previous count is restored afterwards.
 
 import contextlib
 import ctypes
+import functools
 import glob
 import os
 import threading
 
 import numpy as np
 
+@functools.lru_cache(maxsize=None)
 def _controls():
-    """(get, set) thread-count functions of every OpenBLAS the process has loaded."""
+    """(get, set) thread-count functions of every OpenBLAS the process has loaded (numpy's, loaded
+    with it: looked up once)."""
     paths = set()
     try:
         with open("/proc/self/maps") as f:
@@ -47,7 +50,7 @@ def _controls():
                 put.restype, put.argtypes = None, [ctypes.c_int]
                 found.append((get, put))
                 break
-    return found
+    return tuple(found)
 
 
 class HeldSetting:
