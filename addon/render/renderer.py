@@ -146,9 +146,20 @@ def _soft_band(obj, n=20000):
         near = (Fv < 0) & (Fv > -obj.edge)
         if near.sum() >= 50:
             g = np.linalg.norm(obj.gradient(p[near]), axis=1)
-            band = obj.edge / max(float(np.percentile(g, 90)), 1e-300)
+            band = obj.edge / max(_percentile(g, 90), 1e-300)
     obj._fc_band = band
     return band
+
+
+def _percentile(a, q):
+    """np.percentile(a, q) (its default, linear interpolation) by one partition: several times
+    faster on the texture grids sized arrays it is used for (no float64 copy, no NaN scan)."""
+    a = np.asarray(a).ravel()
+    x = q / 100.0 * (a.size - 1)
+    lo = int(math.floor(x))
+    hi = min(lo + 1, a.size - 1)
+    p = np.partition(a, [lo, hi] if hi != lo else lo)
+    return float(p[lo] + (x - lo) * (p[hi] - p[lo]))
 
 
 def _texture_smoothness(tex):
@@ -164,7 +175,7 @@ def _texture_smoothness(tex):
         for ax in range(g.ndim):
             if g.shape[ax] >= 3:
                 d2 = np.abs(np.roll(g, 1, ax) - 2 * g + np.roll(g, -1, ax))
-                q = max(q, float(np.percentile(d2, 99)))
+                q = max(q, _percentile(d2, 99))
         cached = float(np.clip(math.sqrt(2.0 / max(q, 1e-6)), 1.0, 5.0))
         try:
             tex._fc_smoothness = cached
