@@ -407,6 +407,61 @@ def test_output_is_deterministic():
     assert np.array_equal(a.rgba, b.rgba) and np.array_equal(a.depth, b.depth)
 
 
+@pytest.mark.parametrize("extra", [{}, {"film_transparent": True},
+                                   {"atmosphere": {"fog": {"type": "exp", "color": [0.5, 0.6, 0.7],
+                                                           "start": 1.0, "end": 50.0,
+                                                           "density": 0.05}}}],
+                         ids=["background", "transparent", "fog"])
+def test_image_does_not_depend_on_threads_or_batches(monkeypatch, extra):
+    """Rays are split into batches of tiles (equal estimated work per render thread; tiles
+    without cells are left to the background unless an atmosphere lies along them) and run in
+    threads: how they are split and scheduled may change the order of work, never the image.
+    Truth: the same scene in one thread and one batch per 16384 rays, against two threads and
+    batches of 256 rays (a small lit cloud in a corner of the frame, so most tiles are empty)."""
+    from fclouds import renderer as rmod
+    obj = ellipsoid((1.0, 0.8, 0.6), trs((2.0, 0, 1.0)), 4.0, edge=0.2)
+    obj["perturbations"] = [{"center": [0.3, 0, 0.3], "radii": [0.3, 0.3, 0.3], "amplitude": -1.5}]
+    sun = {"type": "sun", "direction": [0.3, 0.2, -1.0], "irradiance": 3.0}
+    cam = dict(CAMERAS["perspective-outside"], width=64, height=48)
+    scene = make_scene([obj], cam=cam, lights=[sun, {"type": "ambient", "color": [0.2, 0.2, 0.3]}],
+                       background=[0.3, 0.4, 0.5], render={"tolerance": 0.01}, **extra)
+    results = []
+    for threads, per_batch in ((1, 16384), (2, 256), (2, 16384)):
+        monkeypatch.setattr(rmod, "RAYS_PER_BATCH", per_batch)
+        scene["render"]["threads"] = threads
+        results.append(render_scene(scene))
+    ref = results[0]
+    covered = (ref.rgba[..., 3] > 0.01).mean()
+    assert 0.02 < covered < 0.5           # the cloud is there and most tiles are empty
+    for res in results[1:]:
+        for name in ("rgba", "depth", "transmittance"):
+            assert np.abs(getattr(res, name) - getattr(ref, name)).max() <= 1e-6, name
+
+
+def test_batches_hold_every_busy_tile_once_with_equal_work():
+    """The batch split (renderer._batches): each tile with cells in exactly one batch, batches
+    of consecutive tiles, at most the cap of tiles each, at least as many batches as parts, and
+    the work of each of those parts within one tile's work of an equal share."""
+    from fclouds.renderer import _batches
+    rng = np.random.default_rng(4)
+    ntiles = 500
+    ltile = np.sort(rng.choice(np.arange(100, 400), 900))
+    work = rng.exponential(50.0, len(ltile)) * (1 + (ltile > 250) * 20)   # a heavy region
+    for parts, cap, every in ((2, 1000, False), (2, 40, False), (4, 1000, True), (1, 64, False)):
+        tiles, batch_of, cuts = _batches(ntiles, ltile, work, 256, cap, parts, every)
+        expect = np.arange(ntiles) if every else np.unique(ltile)
+        assert np.array_equal(tiles, expect)
+        assert cuts[0] == 0 and cuts[-1] == len(tiles) and np.all(np.diff(cuts) > 0)
+        assert np.all(np.diff(cuts) <= cap)
+        assert np.array_equal(batch_of, np.repeat(np.arange(len(cuts) - 1), np.diff(cuts)))
+        assert len(cuts) - 1 >= parts
+        if cap >= ntiles:                  # only the equal-work cuts: exactly `parts` batches
+            w = np.bincount(ltile, weights=work, minlength=ntiles)[tiles] + 4.0 * 256
+            per = np.add.reduceat(w, cuts[:-1])
+            assert len(per) == parts
+            assert np.all(np.abs(per - w.sum() / parts) <= w.max())
+
+
 def test_cancel_stops_the_render():
     obj = ellipsoid((2, 1.5, 1), None, 3.0, edge=0.3)
     calls = []

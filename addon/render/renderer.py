@@ -275,11 +275,41 @@ def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
     return pix, sidx, x, y, start, count
 
 
-def _segment_rays(cell, tile_of_leaf, tile0, rstart, rcount):
+def _segment_rays(cell, tile_of_leaf, rstart, rcount):
     """(ray, cell) items: every ray of each cell's tile."""
-    tl = tile_of_leaf[cell] - tile0
+    tl = tile_of_leaf[cell]
     cnt = rcount[tl]
     return ranges(rstart[tl], rstart[tl] + cnt), np.repeat(np.arange(len(cell)), cnt)
+
+
+def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_tile):
+    """The tiles to render and their batches: (tiles (sorted), batch of each, cuts), batch b
+    holding tiles[cuts[b]:cuts[b + 1]].
+
+    Tiles without leaves are rendered only when every_tile (an atmosphere lies along their
+    rays); otherwise the background shows through them untouched.  A batch holds at most
+    max_tiles tiles, and the estimated work (each leaf's pixels x depth / step, plus a few steps
+    per ray) is cut into at least ``parts`` runs of equal work, so the render threads finish
+    together: cut at fixed tile counts, the one or two batches holding a small cloud carried
+    unequal shares of it (0.166 and 0.26 s of CPU for the dense target at 320x180)."""
+    work = np.bincount(ltile, weights=leaf_work, minlength=ntiles)
+    tiles = np.arange(ntiles) if every_tile else np.unique(ltile)
+    n = len(tiles)
+    w = work[tiles] + 4.0 * rays_per_tile
+    parts = max(1, min(parts, n))
+    cum = np.cumsum(w)
+    # the share of the work each tile's middle falls in, then runs of at most max_tiles
+    share = np.minimum((parts * (cum - 0.5 * w) / max(cum[-1] if n else 1.0, 1e-300)).astype(np.int64),
+                       parts - 1)
+    start = np.searchsorted(share, share)            # first tile of each tile's share
+    key = share * (n + 1) + (np.arange(n) - start) // max_tiles
+    new = np.ones(n, dtype=bool)
+    new[1:] = key[1:] != key[:-1]
+    batch_of = np.cumsum(new) - 1
+    cuts = np.append(np.nonzero(new)[0], n)
+    if n == 0:
+        cuts = np.zeros(1, dtype=np.int64)
+    return tiles, batch_of, cuts
 
 
 class _Renderer:
@@ -412,14 +442,26 @@ class _Renderer:
             ltile = (leaves.y0 // leaf) * ntx + (leaves.x0 // leaf)
         else:
             ltile = np.zeros(0, dtype=np.int64)
-        # every tile is rendered (the background and atmosphere need every ray); tiles without
-        # leaves see straight through
-        tiles = np.arange(ntx * nty)
-        self.tile_of_leaf = ltile
+        # tiles without cells see the background straight through: filled at the end, unless
+        # the atmosphere has something to add along their rays or an occluder ends them (then
+        # every tile is rendered)
+        tile_empty = self.atm.active or self.occluder is not None
         per_tile = leaf * leaf * st.spp
-        tiles_per_batch = max(1, RAYS_PER_BATCH // per_tile)
-        nb = max(1, (len(tiles) + tiles_per_batch - 1) // tiles_per_batch)
-        leaf_batch = ltile // tiles_per_batch
+        if nl:
+            area = (leaves.x1 - leaves.x0) * (leaves.y1 - leaves.y0)
+            leaf_work = area * (leaves.t1 - leaves.t0) * (st.spp / max(min(st.steps, default=1.0), 1e-12))
+        else:
+            leaf_work = np.zeros(0)
+        tiles, batch_of, cuts = _batches(ntx * nty, ltile, leaf_work, per_tile,
+                                         max(1, RAYS_PER_BATCH // per_tile),
+                                         self.threads if self.threads > 1 else 1, tile_empty)
+        nb = len(cuts) - 1
+        # each leaf's tile as a position in its batch's tile list (a batch's rays are its
+        # tiles' rays, tile by tile)
+        slot = np.zeros(ntx * nty, dtype=np.int64)
+        slot[tiles] = np.arange(len(tiles)) - cuts[batch_of]
+        self.tile_of_leaf = slot[ltile]
+        leaf_batch = batch_of[np.searchsorted(tiles, ltile)] if nl else ltile
         order = np.argsort(leaf_batch, kind="stable")
         bstart = np.searchsorted(leaf_batch[order], np.arange(nb))
         bend = np.searchsorted(leaf_batch[order], np.arange(nb), side="right")
@@ -428,21 +470,16 @@ class _Renderer:
         self.trip_order = np.argsort(leaves.trip_pair, kind="stable")
         self.tstart = np.searchsorted(leaves.trip_pair[self.trip_order],
                                       np.arange(len(leaves.pair_cell) + 1))
-        # tiles without cells see the background straight through: filled at the end, unless
-        # the atmosphere has something to add along their rays
-        tile_empty = self.atm.active
-
         def batch(bi):
             """Render batch bi; returns (pix, rgb, T, depth, stats) or None."""
             self._local.stats = {k: 0 for k in BATCH_COUNTERS}
             try:
                 self.check_cancel()
-                b_tiles = tiles[bi * tiles_per_batch:(bi + 1) * tiles_per_batch]
+                b_tiles = tiles[cuts[bi]:cuts[bi + 1]]
                 bleaves = np.sort(order[bstart[bi]:bend[bi]])
                 if len(bleaves) == 0 and not tile_empty:
                     return None
-                film, pix = self._render_batch(bi, b_tiles, bleaves, tiles_per_batch, ntx,
-                                               offsets, pair_order, pstart)
+                film, pix = self._render_batch(b_tiles, bleaves, ntx, offsets, pair_order, pstart)
                 return pix, film.rgb, film.T, film.depth, self._local.stats
             finally:
                 self._local.stats = None
@@ -507,8 +544,7 @@ class _Renderer:
         return RenderResult(rgba.reshape(H, W, 4), depth_out.reshape(H, W), T_out.reshape(H, W),
                             self._stats)
 
-    def _render_batch(self, bi, b_tiles, bleaves, tiles_per_batch, ntx, offsets, pair_order,
-                      pstart):
+    def _render_batch(self, b_tiles, bleaves, ntx, offsets, pair_order, pstart):
         """The rays of one batch of tiles through surfaces, volumes, atmosphere, background."""
         cam, st, leaves, leaf = self.camera, self.st, self.leaves, self.st.leaf
         tx0 = (b_tiles % ntx) * leaf
@@ -524,7 +560,7 @@ class _Renderer:
             t_stop = np.minimum(t_stop, self.occluder[pix])
         bpairs = pair_order[ranges(pstart[bleaves], pstart[bleaves + 1])]
         ctx = dict(origins=origins, dirs=dirs, dlen=film.dlen, jit=jit, rstart=rstart,
-                   rcount=rcount, tile0=bi * tiles_per_batch, film=film)
+                   rcount=rcount, film=film)
         hits = self._surface_hits(ctx, bpairs, t_stop)
         if hits is not None:
             t_stop = np.minimum(t_stop, hits[0])
@@ -560,7 +596,7 @@ class _Renderer:
         else:
             perts = np.zeros(0, np.int64)
         # only the rays of the tiles where the object has cells
-        tl = np.unique(self.tile_of_leaf[L.pair_cell[op]]) - ctx["tile0"]
+        tl = np.unique(self.tile_of_leaf[L.pair_cell[op]])
         if len(perts) <= 48 or len(tl) < 2:
             rows = ranges(ctx["rstart"][tl], ctx["rstart"][tl] + ctx["rcount"][tl])
             # only the rays that meet the object's box (a tile's cells hold it somewhere in the
@@ -568,7 +604,7 @@ class _Renderer:
             rows = rows[_meets_box(obj, ctx["origins"][rows], ctx["dirs"][rows])]
             return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts, rows=rows)
         # many perturbations: each tile's rays get only the perturbations live in its cells
-        ttile = self.tile_of_leaf[L.pair_cell[L.trip_pair[tsel]]] - ctx["tile0"]
+        ttile = self.tile_of_leaf[L.pair_cell[L.trip_pair[tsel]]]
         tpert = L.trip_pert[tsel]
         key = np.unique(ttile * (obj.npert + 1) + tpert)
         kt, kp = key // (obj.npert + 1), key % (obj.npert + 1)
@@ -583,7 +619,7 @@ class _Renderer:
     def _items(self, ctx, pairs, t_stop=None):
         L = self.leaves
         cell = L.pair_cell[pairs]
-        r, k = _segment_rays(cell, self.tile_of_leaf, ctx["tile0"], ctx["rstart"], ctx["rcount"])
+        r, k = _segment_rays(cell, self.tile_of_leaf, ctx["rstart"], ctx["rcount"])
         ta, tb = L.t0[cell][k], L.t1[cell][k]
         if t_stop is not None:
             tb = np.minimum(tb, t_stop[r])
@@ -755,7 +791,7 @@ class _Renderer:
         # media a step holds an optical depth of at most st.tau_step
         sig = np.zeros((nb, nv))
         sig[pl, pv] = self._sigma_bound(vids[pv], L.pair_lo[vpairs])
-        lt = self.tile_of_leaf[bleaves] - ctx["tile0"]
+        lt = self.tile_of_leaf[bleaves]
         order = np.lexsort((L.t0[bleaves], lt))
         lt, t0, t1 = lt[order], L.t0[bleaves][order], L.t1[bleaves][order]
         mask, full, sig = mask[order], full[order], sig[order]
