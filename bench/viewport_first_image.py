@@ -3,7 +3,10 @@ generated cumulus through render_scene, as the viewport scheduler runs it. Targe
 
     python bench/viewport_first_image.py [--kind CUMULUS_MEDIOCRIS] [--repeat 5]
 
-Prints the cold time (first call: includes baking the noise texture) and the warm median.
+Prints the cold time (first call: includes baking the noise texture), the warm median, and the
+time from ``restart`` to the first image the scheduler's worker publishes (warm: what an artist
+waits for after an edit); the target is checked on that last one.  The renders go through
+``addon.render``, the module the scheduler itself renders with, so they share its texture cache.
 """
 import argparse
 import os
@@ -16,8 +19,7 @@ sys.path.insert(0, ROOT)
 
 from addon import generators as g  # noqa: E402
 from addon.viewport import ProgressiveScheduler, scaled_scene  # noqa: E402
-import fclouds  # noqa: E402
-import fclouds.scene  # noqa: E402
+from addon.render import render_scene, scene as fc_scene  # noqa: E402
 
 
 def main(argv=None):
@@ -32,7 +34,7 @@ def main(argv=None):
     times = []
     for _ in range(max(1, a.repeat)):
         t0 = time.perf_counter()
-        r = fclouds.render_scene(fclouds.scene.validate(first))
+        r = render_scene(fc_scene.validate(first))
         times.append(time.perf_counter() - t0)
     # end to end through the scheduler's worker thread (restart -> first published image)
     got = {}
@@ -47,7 +49,7 @@ def main(argv=None):
     h, w = r.rgba.shape[:2]
     print(f"viewport first image {w}x{h} (1/8 of 480x270, {a.kind}): cold {times[0]:.3f} s, "
           f"warm median {warm:.3f} s, via scheduler thread {thread_t:.3f} s "
-          f"(target < {a.target} s: {'OK' if warm < a.target else 'MISSED'})")
+          f"(target < {a.target} s: {'OK' if thread_t < a.target else 'MISSED'})")
     return 0
 
 

@@ -25,7 +25,11 @@ from mathutils import Matrix  # noqa: E402
 if not hasattr(gpu, "init"):
     emit({"skipped": f"bpy {bpy.app.version_string} has no gpu.init(): no GPU drawing headless"})
     sys.exit(0)
-gpu.init()
+try:
+    gpu.init()
+except SystemError as e:          # no EGL / OpenGL on this machine: nothing to draw with
+    emit({"skipped": f"bpy {bpy.app.version_string}: gpu.init() failed ({e})"})
+    sys.exit(0)
 
 eng = importlib.import_module(pkg + ".engine")
 E = eng.FunctionalCloudsRenderEngine
