@@ -234,6 +234,31 @@ def test_perturbed_cloud_matches_brute_force():
     assert np.abs(alpha_of(res) - a_ref).max() <= 2e-3
 
 
+def test_half_passes_for_rays_leaving_the_cloud_change_nothing_but_the_work(monkeypatch):
+    """Rays whose last interval ends within half a pass take half a pass (renderer.
+    SHORT_PASS_ROWS: from 2048 such rays a pass; here from 1, against never): the steps left out
+    had zero length.  Truth: the brute-force march of a soft-edged perturbed cloud (16000
+    midpoint steps); both variants within the same bound of it, the half passes with fewer
+    zero-length steps and no more samples."""
+    from fclouds import renderer as rmod
+    rng = np.random.default_rng(5)
+    obj = ellipsoid((2, 1.5, 1), None, 2.0, edge=0.3)
+    obj["perturbations"] = [{"center": list(rng.uniform(-1.5, 1.5, 3) * [1, 0.8, 0.6]),
+                             "radii": list(rng.uniform(0.4, 0.8, 3)), "amplitude": -1.0}
+                            for _ in range(6)]
+    scene = make_scene([obj], cam=dict(CAMERAS["perspective-outside"], width=48, height=36),
+                       render={"tolerance": 0.01})
+    a_ref, _ = march(scene, 4.0, 12.0, 16000)
+    got = {}
+    for name, rows in (("half", 1), ("never", 10 ** 9)):
+        monkeypatch.setattr(rmod, "SHORT_PASS_ROWS", rows)
+        res = render_scene(scene)
+        got[name] = (np.abs(alpha_of(res) - a_ref).max(), res.stats)
+    assert got["half"][0] <= 1e-2 and got["never"][0] <= 1e-2, got
+    assert got["half"][1]["pad_samples"] < 0.8 * got["never"][1]["pad_samples"]
+    assert got["half"][1]["samples"] < got["never"][1]["samples"]
+
+
 def test_overlapping_objects_composite_correctly():
     # two overlapping media with different albedo: order along the ray matters for radiance
     a = ellipsoid((1.2, 1.2, 1.2), trs((-0.5, 0, 0)), 1.5, albedo=[1, 0.2, 0.2])
