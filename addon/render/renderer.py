@@ -37,7 +37,7 @@ BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_
 RAYS_PER_BATCH = 16384
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
-SHORT_PASS_ROWS = 2048          # rays ending their interval early get a half pass from this many
+SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
 
 
@@ -850,6 +850,7 @@ class _Renderer:
         ptr[ray_hi <= ray_lo] = end[ray_hi <= ray_lo]
         t_stop = np.minimum(t_stop, ray_hi)
         C = STEPS_PER_PASS
+        steps_c = np.arange(C + 1, dtype=np.float64)
         while True:
             self.check_cancel()
             rows = np.nonzero((ptr < end) & ~film.done & (film.T > st.eps))[0]
@@ -925,42 +926,38 @@ class _Renderer:
             # its phase); samples stay at step midpoints, so the quadrature keeps its second
             # order
             first = np.where(t_cur[rows] < a, np.maximum(jit[rows], 0.02), 1.0) * h_t
-            # a ray whose interval ends within half a pass, without running on into a touching
-            # one, takes half a pass: the steps past the end would have zero length (sampled
-            # and composited for nothing: 14 % of the samples of the 1280x720 target).  The
-            # count errs high near whole numbers of steps (a spare zero-length step), never low
-            # and only where enough rows save enough to pay for a pass of their own
+            e_end, b_end = e, b
+            full_rows = e_full[e]
+            if np.any(nxt[e] >= 0):
+                bnd, e_end, b_end, full_rows = self._chained_steps(
+                    rows, e, a, b, first, h_t, grow, nxt, e_h, e_t1, e_full, t_stop, dlen, C)
+            else:
+                edges = a[:, None] + first[:, None] + (steps_c[None, :] - 1.0) * h_t[:, None]
+                edges[:, 0] = a
+                bnd = np.minimum(edges, b[:, None])
+            # a ray whose steps reach its interval's end (or its chain's) within half the pass
+            # takes half a pass: the steps after that end have zero length (sampled and
+            # composited for nothing: 14 % of the 1280x720 target's samples), and they come
+            # last.  Only where enough rays save enough to pay for a pass of their own
             half = C // 2
-            short = np.zeros(len(rows), dtype=bool)
             if half > 2 and len(rows) >= SHORT_PASS_ROWS:   # refinement needs 3 steps a pass
-                q = (b - a - first) / h_t
-                short = (nxt[e] < 0) & (np.floor(q + 1e-6) + 2 <= half)
-                if short.sum() < SHORT_PASS_ROWS:
-                    short[:] = False
-            for g, Cg in ((np.nonzero(~short)[0], C), (np.nonzero(short)[0], half)):
-                if len(g) == 0:
+                short = ~(bnd[:, half + 1:] > bnd[:, half:-1]).any(axis=1)
+                if short.sum() >= SHORT_PASS_ROWS:
+                    for g, width in ((np.nonzero(~short)[0], C), (np.nonzero(short)[0], half)):
+                        if len(g):
+                            self._sample_pass(rows[g], e[g], bnd[g, :width + 1], e_end[g],
+                                              b_end[g], full_rows[g], ctx, coeffs, vids, e_mask,
+                                              t_cur, ptr, air)
                     continue
-                if len(g) == len(rows):
-                    g = slice(None)
-                self._march_pass(rows[g], e[g], a[g], b[g], first[g], h_t[g],
-                                 grow[g] if np.ndim(grow) else grow, Cg, ctx, coeffs, vids,
-                                 e_mask, e_full, nxt, e_h, e_t1, t_stop, dlen, t_cur, ptr, air)
+            self._sample_pass(rows, e, bnd, e_end, b_end, full_rows, ctx, coeffs, vids, e_mask,
+                              t_cur, ptr, air)
 
-    def _march_pass(self, rows, e, a, b, first, h_t, grow, C, ctx, coeffs, vids, e_mask, e_full,
-                    nxt, e_h, e_t1, t_stop, dlen, t_cur, ptr, air):
-        """C steps on each of rows from a (first one `first` long, then h_t), ending at interval
-        ends; sampled, composited, and the rays' marching state (t_cur, ptr, air) moved on."""
+    def _sample_pass(self, rows, e, bnd, e_end, b_end, full_rows, ctx, coeffs, vids, e_mask,
+                     t_cur, ptr, air):
+        """The steps bnd (rows, C + 1) of rows (starting in intervals e, ending in e_end at
+        b_end) sampled and composited; the rays' marching state (t_cur, ptr, air) moved on."""
         film = ctx["film"]
-        e_end, b_end = e, b
-        full_rows = e_full[e]
-        if np.any(nxt[e] >= 0):
-            bnd, e_end, b_end, full_rows = self._chained_steps(
-                rows, e, a, b, first, h_t, grow, nxt, e_h, e_t1, e_full, t_stop, dlen, C)
-        else:
-            steps_c = np.arange(C + 1, dtype=np.float64)
-            edges = a[:, None] + first[:, None] + (steps_c[None, :] - 1.0) * h_t[:, None]
-            edges[:, 0] = a
-            bnd = np.minimum(edges, b[:, None])
+        C = bnd.shape[1] - 1
         ts = 0.5 * (bnd[:, :-1] + bnd[:, 1:])
         sigma = np.zeros((len(rows), C), dtype=np.float32)
         j = np.zeros((len(rows), C, 3), dtype=np.float32)
