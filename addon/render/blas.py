@@ -21,6 +21,7 @@ import threading
 
 import numpy as np
 
+
 @functools.lru_cache(maxsize=None)
 def _controls():
     """(get, set) thread-count functions of every OpenBLAS the process has loaded (numpy's, loaded

@@ -287,8 +287,8 @@ def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_ti
     """The tiles to render and their batches: (tiles (sorted), batch of each, cuts), batch b
     holding tiles[cuts[b]:cuts[b + 1]].
 
-    Tiles without leaves are rendered only when every_tile (an atmosphere lies along their
-    rays); otherwise the background shows through them untouched.  A batch holds at most
+    Tiles without leaves are rendered only when every_tile (an atmosphere or an occluder lies
+    along their rays); otherwise the background shows through them untouched.  A batch holds at most
     max_tiles tiles, and the estimated work (each leaf's pixels x depth / step, plus a few steps
     per ray) is cut into at least ``parts`` runs of equal work, so the render threads finish
     together: cut at fixed tile counts, the one or two batches holding a small cloud carried
@@ -300,8 +300,8 @@ def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_ti
     parts = max(1, min(parts, n))
     cum = np.cumsum(w)
     # the share of the work each tile's middle falls in, then runs of at most max_tiles
-    share = np.minimum((parts * (cum - 0.5 * w) / max(cum[-1] if n else 1.0, 1e-300)).astype(np.int64),
-                       parts - 1)
+    total = max(cum[-1] if n else 1.0, 1e-300)
+    share = np.minimum((parts * (cum - 0.5 * w) / total).astype(np.int64), parts - 1)
     start = np.searchsorted(share, share)            # first tile of each tile's share
     key = share * (n + 1) + (np.arange(n) - start) // max_tiles
     new = np.ones(n, dtype=bool)
@@ -443,14 +443,15 @@ class _Renderer:
             ltile = (leaves.y0 // leaf) * ntx + (leaves.x0 // leaf)
         else:
             ltile = np.zeros(0, dtype=np.int64)
-        # tiles without cells see the background straight through: filled at the end, unless
-        # the atmosphere has something to add along their rays or an occluder ends them (then
-        # every tile is rendered)
+        # tiles without cells see the background straight through (the outputs are prefilled
+        # with it, or filled at the end with several rays a pixel), unless the atmosphere has
+        # something to add along their rays or an occluder ends them: then every tile is rendered
         tile_empty = self.atm.active or self.occluder is not None
         per_tile = leaf * leaf * st.spp
         if nl:
             area = (leaves.x1 - leaves.x0) * (leaves.y1 - leaves.y0)
-            leaf_work = area * (leaves.t1 - leaves.t0) * (st.spp / max(min(st.steps, default=1.0), 1e-12))
+            h = max(min(st.steps, default=1.0), 1e-12)
+            leaf_work = area * (leaves.t1 - leaves.t0) * (st.spp / h)
         else:
             leaf_work = np.zeros(0)
         tiles, batch_of, cuts = _batches(ntx * nty, ltile, leaf_work, per_tile,
