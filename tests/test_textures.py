@@ -325,3 +325,28 @@ def test_unknown_type():
         make_texture({"type": "voronoi"})
     assert e.value.path == "texture.type"
 
+
+
+def test_textures_of_one_baked_tile_share_its_tables():
+    """A re-render builds its textures afresh; those of one baked noise tile (read-only, from the
+    bake cache) share the tile's corner tables and derived values instead of rebuilding them,
+    sample the same values, and the sharing ends with the tile.  A writeable grid (loaded from
+    a file each render) gets tables of its own."""
+    import gc
+    spec = {"type": "noise", "seed": 11, "frequency": 1.3, "octaves": 3, "resolution": 16}
+    a = make_texture(spec)
+    b = make_texture(dict(spec, offset=[0.3, 0.1, 0.0]))
+    assert a.grid is b.grid and not a.grid.flags.writeable
+    assert a._packed is b._packed and a.derived is b.derived
+    fresh = Texture(np.array(a.grid), a.scale, a.bias, "repeat")
+    assert fresh.grid.flags.writeable and fresh._packed is not a._packed
+    pts = np.random.default_rng(2).uniform(-3, 3, (500, 3))
+    np.testing.assert_array_equal(fresh.sample(pts), a.sample(pts))
+    g = np.array(a.grid)
+    g.setflags(write=False)
+    n0 = len(textures._prepared_cache)
+    Texture(g, 1.0, 0.0, "clamp")
+    assert len(textures._prepared_cache) == n0 + 1
+    del g
+    gc.collect()
+    assert len(textures._prepared_cache) == n0

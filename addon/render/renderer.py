@@ -169,7 +169,7 @@ def _texture_smoothness(tex):
     The midpoint rule errs by h^2 f''/24 per step; on the grid, f'' is the second difference per
     cell^2, which is 2 at most (a 0/1 checkerboard, the calibration case).  The step grows as
     sqrt(2 / q) with q the 99th percentile of the grid's |second differences|, within [1, 5]."""
-    cached = getattr(tex, "_fc_smoothness", None)
+    cached = tex.derived.get("smoothness")
     if cached is None:
         g = np.asarray(tex.grid, dtype=np.float32)
         q = 0.0
@@ -178,10 +178,7 @@ def _texture_smoothness(tex):
                 d2 = np.abs(np.roll(g, 1, ax) - 2 * g + np.roll(g, -1, ax))
                 q = max(q, _percentile(d2, 99))
         cached = float(np.clip(math.sqrt(2.0 / max(q, 1e-6)), 1.0, 5.0))
-        try:
-            tex._fc_smoothness = cached
-        except AttributeError:
-            pass
+        tex.derived["smoothness"] = cached
     return cached
 
 

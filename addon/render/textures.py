@@ -42,6 +42,7 @@ Two kinds of texture, both ending up as a regular float32 grid sampled trilinear
 
 from collections import OrderedDict
 import os
+import weakref
 
 import numpy as np
 
@@ -62,8 +63,27 @@ _CHUNK = 1 << 14        # points per sampling chunk (keeps temporaries in cache)
 _noise_cache = OrderedDict()
 
 
+_prepared_cache = {}     # (id(grid), wrap) -> (weak reference to the grid, prepared tables)
+
+
 def clear_cache():
     _noise_cache.clear()
+    _prepared_cache.clear()
+
+
+def _prepared(grid, wrap):
+    """The dict of tables prepared from a read-only grid for one wrap mode, shared by every
+    texture of that grid while the grid lives (a writeable grid gets a dict of its own)."""
+    if grid.flags.writeable:
+        return {}
+    key = (id(grid), wrap)
+    hit = _prepared_cache.get(key)
+    if hit is not None and hit[0]() is grid:
+        return hit[1]
+    prep = {}
+    _prepared_cache[key] = (weakref.ref(grid, lambda _r, k=key: _prepared_cache.pop(k, None)),
+                            prep)
+    return prep
 
 
 # --------------------------------------------------------------------------- sampling
@@ -120,17 +140,24 @@ class Texture:
         if not np.all(np.isfinite(self.scale)) or np.any(self.scale == 0):
             raise ValueError("texture scale must be finite and non-zero")
         self.cell_size = float(np.min(1.0 / np.abs(self.scale)))
-        self.value_range = (float(grid.min()), float(grid.max()))
-        padded = _pad(grid, wrap)
-        self._cells = tuple(s - 1 for s in padded.shape)           # interpolation cells per axis
-        self._pshape = padded.shape
+        # what depends on the grid alone is prepared once per grid: a read-only grid (a baked
+        # noise tile, reused from the bake cache) shares it with every texture made from it, so
+        # a re-render (viewport, animation) does not rebuild it (a 64^3 tile: ~3 ms here, and
+        # the renderer's step estimate from its second differences, ~9 ms, in ``derived``)
+        prep = _prepared(grid, wrap)
+        tables = prep.get("tables")
+        if tables is None:
+            padded = _pad(grid, wrap)
+            cells = tuple(s - 1 for s in padded.shape)               # interpolation cells per axis
+            small = 8 * 4 * int(np.prod(cells)) <= self.PACK_LIMIT_BYTES
+            tables = ((float(grid.min()), float(grid.max())), cells, padded.shape,
+                      _pack_corners(padded) if small else None,
+                      None if small else padded.reshape(-1))
+            prep["tables"] = tables               # one store: other threads see all or none
+        self.value_range, self._cells, self._pshape, self._packed, self._flat = tables
+        #: values derived from the grid alone by users of the texture, shared like the above
+        self.derived = prep.setdefault("derived", {})
         self._n = np.asarray(self.shape, dtype=np.float64)
-        if 8 * 4 * int(np.prod(self._cells)) <= self.PACK_LIMIT_BYTES:
-            self._packed = _pack_corners(padded)
-            self._flat = None
-        else:
-            self._packed = None
-            self._flat = padded.reshape(-1)
         # per-dtype constants; repeat works in tile units u = g / n (frac then times n)
         self._const = {}
         for dt in (np.float32, np.float64):
