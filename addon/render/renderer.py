@@ -13,10 +13,12 @@
      located inside each step; rays whose transmittance fell below epsilon stop.
 """
 
+import hashlib
 import math
 import os
 import threading
 import time
+from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor, wait, FIRST_COMPLETED
 
 import numpy as np
@@ -130,14 +132,33 @@ class _Settings:
         return max(h, extent * 1e-6)
 
 
+_BANDS = OrderedDict()          # soft bands of recently rendered objects, by their definition
+_BANDS_KEPT = 64
+
+
 def _soft_band(obj, n=20000):
     """Object-space thickness of a soft edge: the band -w < F < 0 is w / |grad F| thick, and
     perturbations can make F far steeper than the base quadric (small bulges of large
     amplitude).  Estimated from points sampled in the object's box (deterministic): w over the
-    90th percentile of |grad F| in the band."""
+    90th percentile of |grad F| in the band.  Kept by what it depends on (F's coefficients and
+    amplitudes, the box, the edge): a re-render of the same object, or of one moved or lit
+    differently, reuses it (1000 perturbations: ~57 ms an estimate)."""
     cached = getattr(obj, "_fc_band", None)
     if cached is not None:
         return cached
+    key = hashlib.sha1(b"".join(np.ascontiguousarray(x, dtype=np.float64).tobytes() for x in (
+        obj.coef, obj.pcoef, obj.amp, obj.box[0], obj.box[1], [obj.edge, n]))).digest()
+    band = _BANDS.get(key)
+    if band is None:
+        band = _estimate_band(obj, n)
+        _BANDS[key] = band
+        while len(_BANDS) > _BANDS_KEPT:
+            _BANDS.popitem(last=False)
+    obj._fc_band = band
+    return band
+
+
+def _estimate_band(obj, n):
     lo, hi = obj.box
     band = float(np.min(hi - lo)) / 64.0
     if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
@@ -148,7 +169,6 @@ def _soft_band(obj, n=20000):
         if near.sum() >= 50:
             g = np.linalg.norm(obj.gradient(p[near]), axis=1)
             band = obj.edge / max(_percentile(g, 90), 1e-300)
-    obj._fc_band = band
     return band
 
 
