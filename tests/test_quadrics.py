@@ -33,3 +33,18 @@ def test_box_span_is_where_the_line_is_in_the_box():
         assert ti.min() - tmin[i] < step + 1e-9 and tmax[i] - ti.max() < step + 1e-9
     assert np.all(tmax[30:40] < tmin[30:40])           # parallel and outside: never inside
     assert inside[:30].any(axis=1).sum() > 5
+
+
+def test_many_ellipsoid_coefficients_at_once_are_the_ellipsoids():
+    """ellipsoid_coefs (every bulge of an object at once) against the definition: the
+    perturbation form 1 - sum(((x - c) / r)^2) evaluated directly at random points, and the
+    one-at-a-time ellipsoid_coef bit for bit."""
+    rng = np.random.default_rng(8)
+    c = rng.normal(size=(50, 3))
+    r = rng.uniform(0.1, 2.0, (50, 3))
+    many = qd.ellipsoid_coefs(c, r, -1.0)
+    one_by_one = np.array([qd.ellipsoid_coef(c[k], r[k], -1.0) for k in range(50)])
+    assert many.tobytes() == one_by_one.tobytes()
+    x = rng.normal(size=(200, 3)) * 2
+    direct = 1.0 - (((x[:, None, :] - c[None]) / r[None]) ** 2).sum(axis=2)
+    np.testing.assert_allclose(qd.evaluate(many, x), direct, rtol=1e-12, atol=1e-9)

@@ -128,16 +128,17 @@ class CompiledObject:
         self.coef, bounded = primitive_coef(spec["primitive"])
         self.forms = qd.PrincipalForms(self.coef[None])
         perts = spec.get("perturbations") or []
-        pc, amp = [], []
-        for p in perts:
+        self.pcoef = np.zeros((len(perts), 10))
+        ell = [k for k, p in enumerate(perts) if "quadric" not in p]
+        for k, p in enumerate(perts):
             if "quadric" in p:
-                pc.append(qd.coefficients_from_dict(p["quadric"]))
-            else:
-                pc.append(qd.ellipsoid_coef(p["center"], p["radii"], -1.0))
-            amp.append(float(p["amplitude"]))
-        self.pcoef = np.array(pc, dtype=np.float64).reshape(-1, 10)
-        self.amp = np.array(amp, dtype=np.float64)
-        self.npert = len(amp)
+                self.pcoef[k] = qd.coefficients_from_dict(p["quadric"])
+        if ell:
+            # the ellipsoidal bulges all at once (1000 of them: 41 ms one by one)
+            self.pcoef[ell] = qd.ellipsoid_coefs([perts[k]["center"] for k in ell],
+                                                 [perts[k]["radii"] for k in ell], -1.0)
+        self.amp = np.array([float(p["amplitude"]) for p in perts], dtype=np.float64)
+        self.npert = len(self.amp)
         self.pforms = qd.PrincipalForms(self.pcoef) if self.npert else None
         b = spec.get("bounds")
         self.bounds = None if b is None else (np.asarray(b["min"], float), np.asarray(b["max"], float))

@@ -60,6 +60,18 @@ def ellipsoid_coef(center, radii, sign=1.0):
     return coef_from_parts(A, b, c)
 
 
+def ellipsoid_coefs(centers, radii, sign=1.0):
+    """ellipsoid_coef of many (centers, radii (n, 3)) at once: (n, 10), the same values."""
+    center = np.asarray(centers, dtype=np.float64).reshape(-1, 3)
+    inv = 1.0 / np.asarray(radii, dtype=np.float64).reshape(-1, 3) ** 2
+    out = np.empty((len(center), 10))
+    out[:, 0:3] = inv * sign
+    out[:, 3:6] = 2 * (0.0 * sign)
+    out[:, 6:9] = -2.0 * center * inv * sign
+    out[:, 9] = (np.sum(center ** 2 * inv, axis=1) - 1.0) * sign
+    return out
+
+
 def transform_coef(coef, M):
     """Coefficients of Q(M x) for an affine 4x4 (or 3x4) matrix M: the quadric expressed in the
     frame whose points map to Q's frame through M."""
