@@ -115,6 +115,21 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
                 local[sel] = np.arange(len(sel))
                 tsel = np.nonzero(local[trip_pair] >= 0)[0]
                 if len(tsel):
+                    # a cell whose box misses a perturbation's support box holds none of it:
+                    # those triples go before the exact bound (which, being conservative, may
+                    # keep some of them), and the ones left cost that bound
+                    slo, shi, _ = o._support_boxes()
+                    tc, tk = local[trip_pair[tsel]], trip_pert[tsel]
+                    meets = np.all((cmax[tc] >= slo[tk]) & (cmin[tc] <= shi[tk]), axis=1)
+                    gone = tsel[~meets]
+                    tsel = tsel[meets]
+                    stats["perturbations_pruned"] += len(gone)
+                    keep_t = np.ones(len(trip_pair), dtype=bool)
+                    keep_t[gone] = False
+                    if len(gone):
+                        trip_pair, trip_pert = trip_pair[keep_t], trip_pert[keep_t]
+                        tsel = np.cumsum(keep_t)[tsel] - 1
+                if len(tsel):
                     qlo, qhi = o.pforms.cell_range(co[local[trip_pair[tsel]]],
                                                    index=trip_pert[tsel])
                     f = o.amp[trip_pert[tsel]]
