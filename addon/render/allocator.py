@@ -26,17 +26,15 @@ IDLE_TRIM_THRESHOLD = 64 << 20
 
 @functools.lru_cache(maxsize=None)
 def _libc():
-    """glibc, or None (no mallopt / malloc_trim); looked up once (find_library runs ldconfig
-    in a subprocess: ~2 ms a render, more in a large process)."""
+    """glibc, or None (no mallopt); looked up once (find_library runs ldconfig in a
+    subprocess: ~2 ms a render, more in a large process)."""
     try:
         lib = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
     except OSError:
         return None
-    if not (hasattr(lib, "mallopt") and hasattr(lib, "malloc_trim")
-            and hasattr(lib, "gnu_get_libc_version")):
+    if not (hasattr(lib, "mallopt") and hasattr(lib, "gnu_get_libc_version")):
         return None
     lib.mallopt.argtypes, lib.mallopt.restype = [ctypes.c_int, ctypes.c_int], ctypes.c_int
-    lib.malloc_trim.argtypes, lib.malloc_trim.restype = [ctypes.c_size_t], ctypes.c_int
     return lib
 
 

@@ -129,10 +129,12 @@ class CompiledObject:
         self.forms = qd.PrincipalForms(self.coef[None])
         perts = spec.get("perturbations") or []
         self.pcoef = np.zeros((len(perts), 10))
-        ell = [k for k, p in enumerate(perts) if "quadric" not in p]
+        ell = []
         for k, p in enumerate(perts):
             if "quadric" in p:
                 self.pcoef[k] = qd.coefficients_from_dict(p["quadric"])
+            else:
+                ell.append(k)
         if ell:
             # the ellipsoidal bulges all at once (1000 of them: 41 ms one by one)
             self.pcoef[ell] = qd.ellipsoid_coefs([perts[k]["center"] for k in ell],

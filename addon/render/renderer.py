@@ -143,9 +143,6 @@ def _soft_band(obj, n=20000):
     90th percentile of |grad F| in the band.  Kept by what it depends on (F's coefficients and
     amplitudes, the box, the edge): a re-render of the same object, or of one moved or lit
     differently, reuses it (1000 perturbations: ~57 ms an estimate)."""
-    cached = getattr(obj, "_fc_band", None)
-    if cached is not None:
-        return cached
     key = hashlib.sha1(b"".join(np.ascontiguousarray(x, dtype=np.float64).tobytes() for x in (
         obj.coef, obj.pcoef, obj.amp, obj.box[0], obj.box[1], [obj.edge, n]))).digest()
     band = _BANDS.get(key)
@@ -154,7 +151,6 @@ def _soft_band(obj, n=20000):
         _BANDS[key] = band
         while len(_BANDS) > _BANDS_KEPT:
             _BANDS.popitem(last=False)
-    obj._fc_band = band
     return band
 
 
@@ -324,9 +320,7 @@ def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_ti
     new = np.ones(n, dtype=bool)
     new[1:] = key[1:] != key[:-1]
     batch_of = np.cumsum(new) - 1
-    cuts = np.append(np.nonzero(new)[0], n)
-    if n == 0:
-        cuts = np.zeros(1, dtype=np.int64)
+    cuts = np.append(np.nonzero(new)[0], n)          # [0] without tiles
     return tiles, batch_of, cuts
 
 
@@ -958,17 +952,15 @@ class _Renderer:
             # composited for nothing: 14 % of the 1280x720 target's samples), and they come
             # last.  Only where enough rays save enough to pay for a pass of their own
             half = C // 2
+            groups = [(slice(None), C)]
             if half > 2 and len(rows) >= SHORT_PASS_ROWS:   # refinement needs 3 steps a pass
                 short = ~(bnd[:, half + 1:] > bnd[:, half:-1]).any(axis=1)
                 if short.sum() >= SHORT_PASS_ROWS:
-                    for g, width in ((np.nonzero(~short)[0], C), (np.nonzero(short)[0], half)):
-                        if len(g):
-                            self._sample_pass(rows[g], e[g], bnd[g, :width + 1], e_end[g],
-                                              b_end[g], full_rows[g], ctx, coeffs, vids, e_mask,
-                                              t_cur, ptr, air)
-                    continue
-            self._sample_pass(rows, e, bnd, e_end, b_end, full_rows, ctx, coeffs, vids, e_mask,
-                              t_cur, ptr, air)
+                    groups = [(np.nonzero(~short)[0], C), (np.nonzero(short)[0], half)]
+            for g, width in groups:
+                if len(rows[g]):
+                    self._sample_pass(rows[g], e[g], bnd[g, :width + 1], e_end[g], b_end[g],
+                                      full_rows[g], ctx, coeffs, vids, e_mask, t_cur, ptr, air)
 
     def _sample_pass(self, rows, e, bnd, e_end, b_end, full_rows, ctx, coeffs, vids, e_mask,
                      t_cur, ptr, air):

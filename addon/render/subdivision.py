@@ -116,35 +116,28 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
                 tsel = np.nonzero(local[trip_pair] >= 0)[0]
                 if len(tsel):
                     # a cell whose box misses a perturbation's support box holds none of it:
-                    # those triples go before the exact bound (which, being conservative, may
-                    # keep some of them), and the ones left cost that bound
+                    # such triples die without the exact bound (which, being conservative, may
+                    # keep some of them); the others cost that bound
                     slo, shi, _ = o._support_boxes()
                     tc, tk = local[trip_pair[tsel]], trip_pert[tsel]
                     meets = np.all((cmax[tc] >= slo[tk]) & (cmin[tc] <= shi[tk]), axis=1)
-                    gone = tsel[~meets]
-                    tsel = tsel[meets]
-                    stats["perturbations_pruned"] += len(gone)
-                    keep_t = np.ones(len(trip_pair), dtype=bool)
-                    keep_t[gone] = False
-                    if len(gone):
-                        trip_pair, trip_pert = trip_pair[keep_t], trip_pert[keep_t]
-                        tsel = np.cumsum(keep_t)[tsel] - 1
-                if len(tsel):
-                    qlo, qhi = o.pforms.cell_range(co[local[trip_pair[tsel]]],
-                                                   index=trip_pert[tsel])
-                    f = o.amp[trip_pert[tsel]]
-                    r_lo = np.maximum(qlo, 0.0) ** 3
-                    r_hi = np.maximum(qhi, 0.0) ** 3
-                    c_lo = np.where(f >= 0, f * r_lo, f * r_hi)
-                    c_hi = np.where(f >= 0, f * r_hi, f * r_lo)
-                    tp = trip_pair[tsel]
-                    lo += np.bincount(tp, weights=c_lo, minlength=P)
-                    hi += np.bincount(tp, weights=c_hi, minlength=P)
                     dead = np.zeros(len(trip_pair), dtype=bool)
-                    dead[tsel] = qhi <= 0
+                    dead[tsel[~meets]] = True
+                    tsel = tsel[meets]
+                    if len(tsel):
+                        qlo, qhi = o.pforms.cell_range(co[local[trip_pair[tsel]]],
+                                                       index=trip_pert[tsel])
+                        f = o.amp[trip_pert[tsel]]
+                        r_lo = np.maximum(qlo, 0.0) ** 3
+                        r_hi = np.maximum(qhi, 0.0) ** 3
+                        c_lo = np.where(f >= 0, f * r_lo, f * r_hi)
+                        c_hi = np.where(f >= 0, f * r_hi, f * r_lo)
+                        tp = trip_pair[tsel]
+                        lo += np.bincount(tp, weights=c_lo, minlength=P)
+                        hi += np.bincount(tp, weights=c_hi, minlength=P)
+                        dead[tsel] = qhi <= 0
                     stats["perturbations_pruned"] += int(dead.sum())
-                    keep_t = ~dead
-                    trip_pair, trip_pert = trip_pair[keep_t], trip_pert[keep_t]
+                    trip_pair, trip_pert = trip_pair[~dead], trip_pert[~dead]
         alive &= lo <= 0
         # drop dead pairs (and their triples)
         newidx = np.cumsum(alive) - 1
