@@ -33,15 +33,9 @@ from hardcase_truth import (alpha_of, assert_sane, chord_by_roots, ellipsoid, el
 TOLS = (1e-2, 1e-3, 1e-4)
 F32_SLACK = 2e-6          # float32 rounding of the output: "non-increasing" up to this
 
-def xf(reason):
-    return pytest.mark.xfail(strict=True, reason=reason)
-
-
-def tol_params(*xfails):
-    """TOLS as pytest params; xfails: {tol: reason} of the levels known to miss."""
-    marks = dict(xfails[0]) if xfails else {}
-    return [pytest.param(t, id=f"tol={t:g}", marks=[xf(marks[t])] if t in marks else [])
-            for t in TOLS]
+def tol_params():
+    """TOLS as pytest params."""
+    return [pytest.param(t, id=f"tol={t:g}") for t in TOLS]
 
 
 _CACHE = {}
@@ -209,6 +203,43 @@ def test_thin_shell_marched(gdir, tol):
     scene = make_scene([_shell_object(sigma, texture=ONES)], SHELL_CAM, base_dir=gdir)
     o, d, _ = pixel_rays(SHELL_CAM)
     check_level(scene, -np.expm1(-sigma * shell_chord(o, d, rho0)), tol, gdir, mode="marched")
+
+
+def _soft_shell():
+    """A unit sphere hollowed by a dent (radius 0.9, amplitude 40) with a soft edge w = 0.2 as
+    wide as the skin left: the density rises from zero right where a ray's march begins and
+    ends (the hull of F <= 0 along it)."""
+    obj = ellipsoid((1, 1, 1), None, 2.0, edge=0.2)
+    obj["perturbations"] = [{"center": [0, 0, 0], "radii": [0.9] * 3, "amplitude": 40.0}]
+    return obj
+
+
+SOFT_SHELL_CAM = persp((0.2, -4, 0.3), (0, 0, 0), fov=32, w=32, h=24)
+
+
+@functools.lru_cache(maxsize=None)
+def soft_shell_truth():
+    scene = make_scene([_soft_shell()], SOFT_SHELL_CAM)
+    o, d, _ = pixel_rays(SOFT_SHELL_CAM)
+    s0, s1 = ellipsoid_interval(o, d, np.eye(4), (1, 1, 1))
+    m = np.isfinite(s0)
+    truth = np.zeros(len(o))
+    truth[m] = ht.march(scene["objects"][0], o[m], d[m], s0[m], s1[m], 10000)
+    assert truth.max() > 0.5 and (truth > 0.01).mean() > 0.3
+    return truth
+
+
+@pytest.mark.parametrize("tol", tol_params())
+def test_soft_shell_rising_at_the_hull(tol):
+    """The soft-edged shell of _soft_shell (sigma 2), ambient light, perspective.  Its soft band
+    starts where each ray's march does, the first step a random fraction of a step: a midpoint
+    sample there sees the band's far side and counted the whole step at that density (the
+    relative RMSE was 1.3 %, 0.21 % and 0.020 % at tolerances 1e-2, 1e-3, 1e-4).  Truth:
+    brute-force midpoint march of 10000 steps per ray over the unit sphere's chord (5000 and
+    20000 steps agree to 8e-7).  Bound (check_level): relative RMSE <= tolerance,
+    non-increasing, max |alpha error| <= 1e-3 at tolerance <= 1e-3."""
+    scene = make_scene([_soft_shell()], SOFT_SHELL_CAM)
+    check_level(scene, soft_shell_truth(), tol, mode="marched")
 
 
 def _needle(sigma, **mat):
@@ -776,19 +807,15 @@ def bulge_truth():
     return truth
 
 
-BULGE_MISS = ("known limit (issue 5): steps with too sharp a soft-edge change are sub-sampled "
-              "(renderer._refine_soft_edge) and that met the tolerance at 1e-2 (0.94 %; 2.9 % "
-              "without), but finer levels stay 1.2-1.7x above it (0.17 % at 1e-3, 0.012 % at "
-              "1e-4): bands thinner than a step whose neighbours both miss them go unseen")
-
-
-@pytest.mark.parametrize("tol", tol_params({t: BULGE_MISS for t in TOLS[1:]}))
+@pytest.mark.parametrize("tol", tol_params())
 def test_many_small_bulges_converge_to_brute_force(tol):
     """80 small bulges (radius 0.15-0.3, amplitude -3) on a soft core (edge 0.3, sigma 3).
     Truth: brute-force midpoint march, 5000 steps per ray over a sphere of radius 1.7 enclosing
     every bulge (20000 steps agree to 3e-6).  Bound (check_level): relative RMSE <= tolerance,
-    non-increasing, max |alpha error| <= 1e-2 at tolerance <= 1e-3.  Met at 1e-2; known to miss
-    at 1e-3 and 1e-4 (xfail, strict)."""
+    non-increasing, max |alpha error| <= 1e-2 at tolerance <= 1e-3.  Bands thinner than a step
+    whose neighbouring samples both miss them: the soft factor integrated over each step from F
+    at its ends (softedge.pass_mean) and the misfit of that fit driving the sub-steps met every
+    level (the midpoint samples before it stayed 1.2-1.7x above 1e-3 and 1e-4)."""
     scene = make_scene([_bulge_cloud()], BULGE_CAM)
     check_level(scene, bulge_truth(), tol, max_bound=1e-2, mode="marched")
 

@@ -541,33 +541,3 @@ def test_subdivision_culls_empty_space_and_prunes_perturbations():
     res = render_scene(make_scene([obj], cam=dict(CAMERAS["perspective-outside"], width=64, height=48)))
     assert res.stats["cells_culled"] > 0
     assert res.stats["perturbations_pruned"] > 0
-
-
-def test_soft_band_estimate_is_kept_by_the_object_definition(monkeypatch):
-    """The step's soft-band estimate (renderer._soft_band: F and its gradient at 20000 points)
-    is made once per object definition: a re-render compiles the objects afresh and reuses
-    it, the same object moved reuses it (it lives in object space), a changed perturbation
-    makes a new one -- and each equals the estimate made from scratch."""
-    from fclouds import renderer as rmod
-    from fclouds.objects import compile_scene
-    calls = []
-    real = rmod._estimate_band
-    monkeypatch.setattr(rmod, "_estimate_band", lambda o, n: calls.append(1) or real(o, n))
-    rmod._BANDS.clear()
-    obj = ellipsoid((2, 1.5, 1), None, 3.0, edge=0.2)
-    obj["perturbations"] = [{"center": [0.5, 0, 0.5], "radii": [0.4, 0.4, 0.4], "amplitude": -3.0}]
-
-    def band(o):
-        return rmod._soft_band(compile_scene(make_scene([o])).objects[0])
-
-    b1 = band(obj)
-    assert band(obj) == b1 and len(calls) == 1
-    moved = dict(obj, matrix_world=trs((3, 1, 0)).tolist())
-    assert band(moved) == b1 and len(calls) == 1
-    other = dict(obj, perturbations=[dict(obj["perturbations"][0], amplitude=-6.0)])
-    b2 = band(other)
-    assert len(calls) == 2
-    assert b2 == real(compile_scene(make_scene([other])).objects[0], 20000)
-    thinner = ellipsoid((2, 1.5, 1), None, 3.0, edge=0.1)
-    thinner["perturbations"] = obj["perturbations"]
-    assert band(thinner) < b1 and len(calls) == 3  # a thinner edge: a thinner band

@@ -13,12 +13,10 @@
      located inside each step; rays whose transmittance fell below epsilon stop.
 """
 
-import hashlib
 import math
 import os
 import threading
 import time
-from collections import OrderedDict
 from concurrent.futures import ThreadPoolExecutor, wait, FIRST_COMPLETED
 
 import numpy as np
@@ -29,7 +27,7 @@ from .errors import RenderCancelled
 from .indexing import ranges
 from .objects import compile_scene
 from .subdivision import subdivide
-from . import quadrics as qd, zscan
+from . import quadrics as qd, softedge, zscan
 from .allocator import reuse_freed_memory
 from .blas import single_threaded_blas
 
@@ -94,9 +92,6 @@ class _Settings:
             else:
                 self.lit = True
         self.steps = [self.object_step(o) for o in cscene.objects]
-        # inside cells where an object is full (F <= -edge all over: no soft band) its step
-        # need not resolve the band
-        self.steps_full = [self.object_step(o, band=False) for o in cscene.objects]
         # lit media: at most this optical depth per step, applied per cell from the extinction
         # the cell can hold (the light's decay across a step is integrated as an exponential at
         # the rate between neighbouring samples, _sample_object; what is left grows with the
@@ -104,16 +99,18 @@ class _Settings:
         # tests/test_render_lighting.py within 0.5 % up to sigma 2000)
         self.tau_step = 0.4 * math.sqrt(self.tol / 1e-3) if self.lit else None
 
-    def object_step(self, obj, band=True):
-        """World step along rays for one object, from the tolerance (band=False: where its soft
-        edge band is not, i.e. inside cells it fills).
+    def object_step(self, obj):
+        """World step along rays for one object, from the tolerance.
 
         The step resolves the finest feature the object's density has: its texture grid cells
         (0.18 of a cell at tolerance 1e-3 on a full-contrast checkerboard, the hard-case suite's
-        calibration; longer on smoother textures), its soft edge band and the light's variation
-        (a 64th of the object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's
-        error being quadratic in it.  In lit media the step is also capped per cell by the
-        optical depth it may hold (``tau_step``, see _marched_volumes)."""
+        calibration; longer on smoother textures) and the light's variation (a 64th of the
+        object); it scales with sqrt(tolerance / 1e-3), the midpoint rule's error being
+        quadratic in it.  Not the soft edge's band: it is integrated over each step
+        (softedge.pass_mean, exact where F is a quadratic along the ray), the steps where F is
+        not that (small steep bulges) cut into sub-steps (_refine_soft_edge).  In lit media the
+        step is also capped per cell by the optical depth it may hold (``tau_step``, see
+        _marched_volumes)."""
         scale = np.linalg.svd(obj.M[:3, :3], compute_uv=False)
         ext = (obj.box[1] - obj.box[0]) * float(scale.min())
         extent = float(np.min(ext))
@@ -124,48 +121,10 @@ class _Settings:
                        * _texture_smoothness(obj.texture))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
-        if obj.edge > 0 and band:
-            feat = min(feat, _soft_band(obj) * float(scale.min()))
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
         return max(h, extent * 1e-6)
-
-
-_BANDS = OrderedDict()          # soft bands of recently rendered objects, by their definition
-_BANDS_KEPT = 64
-
-
-def _soft_band(obj, n=20000):
-    """Object-space thickness of a soft edge: the band -w < F < 0 is w / |grad F| thick, and
-    perturbations can make F far steeper than the base quadric (small bulges of large
-    amplitude).  Estimated from points sampled in the object's box (deterministic): w over the
-    90th percentile of |grad F| in the band.  Kept by what it depends on (F's coefficients and
-    amplitudes, the box, the edge): a re-render of the same object, or of one moved or lit
-    differently, reuses it (1000 perturbations: ~57 ms an estimate)."""
-    key = hashlib.sha1(b"".join(np.ascontiguousarray(x, dtype=np.float64).tobytes() for x in (
-        obj.coef, obj.pcoef, obj.amp, obj.box[0], obj.box[1], [obj.edge, n]))).digest()
-    band = _BANDS.get(key)
-    if band is None:
-        band = _estimate_band(obj, n)
-        _BANDS[key] = band
-        while len(_BANDS) > _BANDS_KEPT:
-            _BANDS.popitem(last=False)
-    return band
-
-
-def _estimate_band(obj, n):
-    lo, hi = obj.box
-    band = float(np.min(hi - lo)) / 64.0
-    if np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
-        rng = np.random.default_rng(12345)
-        p = lo + (hi - lo) * rng.random((n, 3))
-        Fv = obj.F(p)
-        near = (Fv < 0) & (Fv > -obj.edge)
-        if near.sum() >= 50:
-            g = np.linalg.norm(obj.gradient(p[near]), axis=1)
-            band = obj.edge / max(_percentile(g, 90), 1e-300)
-    return band
 
 
 def _percentile(a, q):
@@ -261,11 +220,6 @@ def _medium_span(objs):
             hi = np.where(ok, np.maximum(hi, b), hi)
         return lo, hi
     return span
-
-
-def _soft_factor(Fv, edge):
-    """The soft edge's density factor clamp(-F / w, 0, 1) of float32 F values."""
-    return np.clip(Fv * np.float32(-1.0 / edge), 0.0, 1.0)
 
 
 def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
@@ -818,9 +772,7 @@ class _Renderer:
         e_tile, e_t0, e_t1 = lt[heads], t0[heads], t1[tails]
         e_mask, e_full = mask[heads], full[heads]
         steps = np.array([st.steps[o] for o in vids])
-        steps_full = np.array([st.steps_full[o] for o in vids])
-        e_hobj = np.where(e_mask, np.where(e_full, steps_full[None, :], steps[None, :]),
-                          np.inf).min(axis=1)
+        e_hobj = np.where(e_mask, steps[None, :], np.inf).min(axis=1)
         e_h = e_hobj
         if st.tau_step is not None and len(heads):
             e_sig = np.maximum.reduceat(sig.sum(axis=1), heads)
@@ -1012,16 +964,19 @@ class _Renderer:
                 full_rows[adv] &= e_full[en]
         return bnd, ecur, bcur, full_rows
 
-    def _refine_soft_edge(self, obj, rc, rows, tm, bnd, s, ctx):
-        """Steps whose soft-edge factor s changes too sharply for their midpoint sample (a band
-        thinner than the step: small steep bulges) get the mean of n sub-step samples instead
-        (s is updated in place).
+    def _refine_soft_edge(self, obj, rc, rows, tm, bnd, s, ctx, Fb, misfit):
+        """Steps where F is too far from the quadratic softedge.pass_mean fits to it over the
+        step (small steep bulges, bands thinner than a step) get the mean over n
+        sub-steps instead, their means from F at their boundaries as the steps' are (s is updated
+        in place; Fb: F at the step boundaries).
 
-        The midpoint rule errs on a step by about L^2 s''/24; s'' is estimated from the second
-        difference of the neighbouring samples (one-sided at a pass's ends), and a step whose
-        optical-depth error sigma0 L |d2 s| / 24, times the ray's transmittance, exceeds an
-        eighth of the tolerance is sampled at n = ceil(sqrt(that / (tol / 8))) points (2..8),
-        the midpoint rule's error falling as 1/n^2."""
+        A step with neighbours both sides has the fit's misfit: F errs by up to it within the
+        step, over the part of the step in the band (F crosses a band w wide in w / |dF| of a
+        step), so s errs by misfit / max(|dF|, w).  At a pass's ends, where the misfit is
+        unknown, the midpoint rule's measure stands in: s'' from the second difference of the
+        neighbouring steps' s, an error L^2 s'' / 24.  A step whose optical-depth error (sigma0
+        L times that, times the ray's transmittance) exceeds an eighth of the tolerance is cut
+        into n = ceil(sqrt(that / (tol / 8))) sub-steps (2..8)."""
         m, C = s.shape
         f32 = np.float32
         L = (bnd[:, 1:] - bnd[:, :-1]) * np.take(ctx["dlen"], rows)[:, None]
@@ -1031,6 +986,10 @@ class _Renderer:
         d2[:, -1] = np.abs(s[:, -1] - s[:, -2])
         T = ctx["film"].T[rows][:, None]
         err = obj.sigma0 * _texture_max(obj) * L * d2 * (T / 24.0)
+        known = np.isfinite(misfit)
+        dF = np.abs(Fb[:, 1:] - Fb[:, :-1])
+        err[known] = (obj.sigma0 * _texture_max(obj) * L * T
+                      * np.minimum(misfit / np.maximum(dF, f32(obj.edge)), f32(1.0)))[known]
         budget = self.st.tol / 8.0
         flag = (err > budget) & (L > 0)
         # a ray that met features three or more sub-steps thin keeps its steps from growing
@@ -1040,23 +999,24 @@ class _Renderer:
         if len(ri) == 0:
             return
         n_all = np.clip(np.ceil(np.sqrt(err[ri, ci] / budget)), 2, 8).astype(np.int64)
-        # sub-step midpoints (k + 1/2) / n of each flagged step, in groups padded to the group's
-        # largest n with repeats of the last one (weight 0)
+        # F at the sub-step boundaries j / n inside each flagged step, in groups padded to the
+        # group's largest n with repeats of the step's end (zero-length sub-steps)
         for lo_n, hi_n in ((2, 2), (3, 4), (5, 8)):
             g = np.nonzero((n_all >= lo_n) & (n_all <= hi_n))[0]
             if len(g) == 0:
                 continue
             gr, gc, n = ri[g], ci[g], n_all[g]
             N = int(n.max())
-            k = np.arange(N)[None, :]
-            valid = k < n[:, None]
-            x = (np.minimum(k, n[:, None] - 1) + 0.5) / n[:, None]
+            x = np.minimum(np.arange(N + 1)[None, :], n[:, None]) / n[:, None]
             b0, b1 = bnd[gr, gc], bnd[gr, gc + 1]
-            u = b0[:, None] + x * (b1 - b0)[:, None] - tm[gr]
-            Fv = rc.value32(rows[gr], u)
-            self.stats["samples"] += int(valid.sum())
-            sub = _soft_factor(Fv, obj.edge) * valid
-            s[gr, gc] = sub.sum(axis=1) / n
+            ub = b0[:, None] + x * (b1 - b0)[:, None]
+            Fg = np.empty((len(g), N + 1), dtype=np.float32)
+            Fg[:, 1:-1] = rc.value32(rows[gr], ub[:, 1:-1] - tm[gr])
+            Fg[:, 0] = Fb[gr, gc]
+            Fg[:, -1] = Fb[gr, gc + 1]
+            self.stats["samples"] += int((n - 1).sum())
+            sub, _ = softedge.pass_mean(Fg, ub, obj.edge)
+            s[gr, gc] = (sub * (np.arange(N)[None, :] < n[:, None])).sum(axis=1) / n
 
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
         """Extinction and source of one volume at the steps of rows: added into sigma, j
@@ -1072,11 +1032,12 @@ class _Renderer:
             pr = rows[part]
             tm = rc.tm[pr][:, None]
             if obj.edge > 0:
-                Fv = rc.value32(pr, ts[part] - tm)
-                sp = _soft_factor(Fv, obj.edge)
-                self.stats["samples"] += Fv.size
+                # the soft factor's mean over each step, from F at the steps' boundaries
+                Fb = rc.value32(pr, bnd[part] - tm)
+                sp, misfit = softedge.pass_mean(Fb, bnd[part], obj.edge)
+                self.stats["samples"] += Fb.size
                 if C > 2:
-                    self._refine_soft_edge(obj, rc, pr, tm, bnd[part], sp, ctx)
+                    self._refine_soft_edge(obj, rc, pr, tm, bnd[part], sp, ctx, Fb, misfit)
                 s[part] = sp
             else:
                 # hard edge: the inside part of every step, found as in the exact Z-scan (interval
