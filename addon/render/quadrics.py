@@ -175,22 +175,42 @@ class PrincipalForms:
         self.lin = np.where(nz, 0.0, bp)                  # linear weight where lam ~ 0
         self.const = c - np.sum(np.where(nz, lam * self.m ** 2, 0.0), axis=1)
         self.nz = nz
+        # forms along a coordinate axis (spheres, unrotated ellipsoids): their range over a cell
+        # is the range of that coordinate over its corners, its bounding box
+        a = np.abs(self.V)
+        self.aligned = np.all((a.max(axis=2) == 1.0) & ((a > 0).sum(axis=2) == 1), axis=1)
+        self.axis = np.argmax(a, axis=2)                                  # (K, 3 forms)
+        self.sign = np.take_along_axis(self.V, self.axis[..., None], axis=2)[..., 0]
 
-    def cell_range(self, corners, index=None):
+    def cell_range(self, corners, index=None, box=None):
         """Range of quadric ``index[p]`` over the convex hull of ``corners[p]`` (P, 8, 3).
 
-        With index None, all K quadrics over every cell: corners (P, 8, 3) -> (P, K)."""
+        With index None, all K quadrics over every cell: corners (P, 8, 3) -> (P, K).  box:
+        (lo, hi) (P, 3), the corners' least and greatest coordinates, and corners a callable
+        giving them: where every quadric indexed is axis-aligned the corners are not needed
+        (the same ranges, without gathering eight corners a quadric)."""
+        if index is not None and box is not None and np.all(self.aligned[index]):
+            ax, sg = self.axis[index], self.sign[index]                   # (P, 3)
+            xlo = np.take_along_axis(box[0], ax, axis=1)
+            xhi = np.take_along_axis(box[1], ax, axis=1)
+            wlo = np.where(sg > 0, xlo, -xhi)
+            whi = np.where(sg > 0, xhi, -xlo)
+            return self._range(wlo, whi, index)
+        if callable(corners):
+            corners = corners()
         if index is None:
             w = np.einsum("pcj,kfj->pkfc", corners, self.V)   # (P, K, 3, 8)
-            V = None
+        else:
+            w = np.einsum("pcj,pfj->pfc", corners, self.V[index])   # (P, 3, 8)
+        return self._range(w.min(axis=-1), w.max(axis=-1), index)
+
+    def _range(self, wlo, whi, index):
+        """The range from each form's range [wlo, whi] of its coordinate."""
+        if index is None:
             lam, m, lin, nz, const = self.lam, self.m, self.lin, self.nz, self.const
         else:
-            V = self.V[index]                                 # (P, 3, 3)
-            w = np.einsum("pcj,pfj->pfc", corners, V)         # (P, 3, 8)
             lam, m, lin, nz, const = (self.lam[index], self.m[index], self.lin[index],
                                       self.nz[index], self.const[index])
-        wlo = w.min(axis=-1)
-        whi = w.max(axis=-1)
         # quadratic terms lam (w - m)^2 where lam != 0, linear terms lin w otherwise; where lam is
         # tiny but not zero its quadratic part is kept too (conservatively, as lam w^2)
         slo, shi = square_range(wlo - m, whi - m)

@@ -120,13 +120,19 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
                     # keep some of them); the others cost that bound
                     slo, shi, _ = o._support_boxes()
                     tc, tk = local[trip_pair[tsel]], trip_pert[tsel]
-                    meets = np.all((cmax[tc] >= slo[tk]) & (cmin[tc] <= shi[tk]), axis=1)
+                    # axis by axis on the survivors (one-column gathers; most fail on the first)
+                    at = np.arange(len(tsel))
+                    for ax in range(3):
+                        ok = (cmax[:, ax][tc] >= slo[:, ax][tk]) & (cmin[:, ax][tc] <= shi[:, ax][tk])
+                        tc, tk, at = tc[ok], tk[ok], at[ok]
                     dead = np.zeros(len(trip_pair), dtype=bool)
-                    dead[tsel[~meets]] = True
-                    tsel = tsel[meets]
+                    dead[tsel] = True
+                    tsel = tsel[at]
+                    dead[tsel] = False
                     if len(tsel):
-                        qlo, qhi = o.pforms.cell_range(co[local[trip_pair[tsel]]],
-                                                       index=trip_pert[tsel])
+                        tcell = local[trip_pair[tsel]]
+                        qlo, qhi = o.pforms.cell_range(lambda: co[tcell], index=trip_pert[tsel],
+                                                       box=(cmin[tcell], cmax[tcell]))
                         f = o.amp[trip_pert[tsel]]
                         r_lo = np.maximum(qlo, 0.0) ** 3
                         r_hi = np.maximum(qhi, 0.0) ** 3
