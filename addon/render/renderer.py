@@ -35,6 +35,7 @@ SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
 BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_samples", "pad_samples",
                   "spans_skipped")
 RAYS_PER_BATCH = 16384
+PERT_COST = 16.0               # live perturbations that cost a sample as much as the rest of it
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
@@ -416,7 +417,9 @@ class _Renderer:
         if nl:
             area = (leaves.x1 - leaves.x0) * (leaves.y1 - leaves.y0)
             h = max(min(st.steps, default=1.0), 1e-12)
-            leaf_work = area * (leaves.t1 - leaves.t0) * (st.spp / h)
+            # a sample costs more the more perturbations are live where it is (F sums them)
+            live = np.bincount(leaves.pair_cell[leaves.trip_pair], minlength=nl)
+            leaf_work = area * (leaves.t1 - leaves.t0) * (st.spp / h) * (1.0 + live / PERT_COST)
         else:
             leaf_work = np.zeros(0)
         tiles, batch_of, cuts = _batches(ntx * nty, ltile, leaf_work, per_tile,
