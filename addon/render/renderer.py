@@ -1002,9 +1002,18 @@ class _Renderer:
         if len(ri) == 0:
             return
         n_all = np.clip(np.ceil(np.sqrt(err[ri, ci] / budget)), 2, 8).astype(np.int64)
-        # F at the sub-step boundaries j / n inside each flagged step, in groups padded to the
-        # group's largest n with repeats of the step's end (zero-length sub-steps)
-        for lo_n, hi_n in ((2, 2), (3, 4), (5, 8)):
+        # two sub-steps: the quadratic through F at the step's ends and its midpoint (the one
+        # both halves fit), integrated over the step
+        g = np.nonzero(n_all == 2)[0]
+        if len(g):
+            gr, gc = ri[g], ci[g]
+            um = 0.5 * (bnd[gr, gc] + bnd[gr, gc + 1]) - tm[gr, 0]
+            Fm = rc.value32(rows[gr], um[:, None])[:, 0]
+            self.stats["samples"] += len(g)
+            s[gr, gc] = softedge.step_mean(Fb[gr, gc], Fm, Fb[gr, gc + 1], obj.edge)
+        # more: F at the sub-step boundaries j / n inside each flagged step, in groups padded to
+        # the group's largest n with repeats of the step's end (zero-length sub-steps)
+        for lo_n, hi_n in ((3, 4), (5, 8)):
             g = np.nonzero((n_all >= lo_n) & (n_all <= hi_n))[0]
             if len(g) == 0:
                 continue
@@ -1018,7 +1027,7 @@ class _Renderer:
             Fg[:, 0] = Fb[gr, gc]
             Fg[:, -1] = Fb[gr, gc + 1]
             self.stats["samples"] += int((n - 1).sum())
-            sub, _ = softedge.pass_mean(Fg, ub, obj.edge)
+            sub, _ = softedge.pass_mean(Fg, ub, obj.edge, misfit=False)
             s[gr, gc] = (sub * (np.arange(N)[None, :] < n[:, None])).sum(axis=1) / n
 
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):

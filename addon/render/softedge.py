@@ -85,7 +85,7 @@ def _positive_part(c, p, q):
     return total
 
 
-def pass_mean(Fb, bnd, edge):
+def pass_mean(Fb, bnd, edge, misfit=True):
     """Mean soft factor over each step of a pass from F at its step boundaries alone: Fb, bnd
     (rows, C + 1).  F at a step's midpoint is read from the quadratics through the step's ends
     and the next boundary on either side (their mean where both exist: exact for a cubic F with
@@ -94,7 +94,7 @@ def pass_mean(Fb, bnd, edge):
     midpoint sample costs.  Returns (mean, misfit): misfit, the two quadratics' disagreement at
     the midpoint (twice what either errs by for a cubic), measures how far F strays from a
     quadratic there (0 where the step, give or take that, stays out of the band; NaN where it
-    has a neighbour on one side only).
+    has a neighbour on one side only; None unless asked for).
 
     Column slices of these (rows, 8) arrays are copied out once: numpy runs an operation on a
     slice several times slower than on a whole array."""
@@ -119,6 +119,8 @@ def pass_mean(Fb, bnd, edge):
     q = f32(0.25) * L * L
     gm = f32(0.5) * (g0 + g1) - curv * q
     s, lo, hi, reach = _mean(g0, gm, g1)
+    if not misfit:
+        return s, None
     misfit = np.abs(dd[:, 1:] - dd[:, :-1]) * q
     misfit[cnt < 2] = np.nan
     # no error where the step's g, give or take the misfit, stays out of the band
