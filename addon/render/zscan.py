@@ -93,7 +93,9 @@ def _quadratic_roots(a, b, c):
         sq = np.sqrt(np.maximum(disc, 0.0))
         q = -0.5 * (b + np.where(b >= 0, sq, -sq))
         r1 = q / a
-        r2 = np.where(q != 0, c / q, r1)
+        r2 = c / q
+        zero = q == 0
+        r2[zero] = r1[zero]
     return disc, np.minimum(r1, r2), np.maximum(r1, r2)
 
 
@@ -184,13 +186,23 @@ class RayCoefficients:
                 amp = np.broadcast_to(obj.amp[perts], A.shape)
                 disc, lo_r, hi_r = _quadratic_roots(A, B, C)
                 # A < 0: support is [lo_r, hi_r] (empty without real roots); otherwise unbounded
-                touch = np.where(A < 0, (disc > 0) & (hi_r > u_lo[sl, None]) & (lo_r < u_hi[sl, None]),
-                                 ~((A == 0) & (B == 0) & (C <= 0)))
+                bounded = A < 0
+                touch = disc > 0
+                if t_lo is not None:
+                    touch &= hi_r > u_lo[sl, None]
+                if t_hi is not None:
+                    touch &= lo_r < u_hi[sl, None]
+                if not bounded.all():
+                    touch = np.where(bounded, touch, ~((A == 0) & (B == 0) & (C <= 0)))
+                    lo_r[~bounded] = -np.inf
+                    hi_r[~bounded] = np.inf
                 touch &= amp != 0
                 bulge = touch & (amp < 0)
-                bounded = A < 0
-                lo_b = np.where(bulge, np.where(bounded, lo_r, -np.inf), np.inf).min(axis=1)
-                hi_b = np.where(bulge, np.where(bounded, hi_r, np.inf), -np.inf).max(axis=1)
+                # the bulges' chords (masked assignments: several times faster than where)
+                lo_r[~bulge] = np.inf
+                hi_r[~bulge] = -np.inf
+                lo_b = lo_r.min(axis=1)
+                hi_b = hi_r.max(axis=1)
                 hull_lo[sl] = np.minimum(hull_lo[sl], lo_b)
                 hull_hi[sl] = np.maximum(hull_hi[sl], hi_b)
                 if hull_only:
