@@ -45,7 +45,7 @@ ISSUE = dict(res=(320, 180), tols=[0.1, 0.03, 0.01, 3e-3, 1e-3, 3e-4, 1e-4], ref
              crop=12, bf_step=0.005, hd=(1280, 720), hd_tols=[0.1, 0.03, 0.01, 3e-3, 1e-3],
              hd_ref_tol=1e-4, pix_res=[(160, 90), (320, 180), (640, 360)], blob_ns=[10, 100, 1000],
              densities=[0.25, 1, 4, 16, 50], mem_res=(3840, 2160), runs=3, slow=4.0, sweep_budget=120.0)
-FULL = dict(res=(320, 180), tols=[0.1, 0.05, 0.03, 0.02, 0.01, 3e-3, 1e-3], ref_tol=1e-4,
+FULL = dict(res=(320, 180), tols=[0.5, 0.2, 0.1, 0.05, 0.03, 0.02, 0.01, 3e-3, 1e-3], ref_tol=1e-4,
             ref_max_step=0.005, naive_steps=[0.4, 0.2, 0.1, 0.05], naive_budget=25.0,
             crop=12, bf_step=0.005, hd=(1280, 720), hd_tols=[0.1, 0.05, 0.03, 0.02, 0.01, 3e-3],
             hd_ref_tol=3e-4, sweep_budget=20.0, pix_res=[(160, 90), (320, 180), (640, 360)], blob_ns=[10, 100, 1000],
