@@ -217,14 +217,21 @@ def _soft_shell():
 SOFT_SHELL_CAM = persp((0.2, -4, 0.3), (0, 0, 0), fov=32, w=32, h=24)
 
 
-@functools.lru_cache(maxsize=None)
-def soft_shell_truth():
-    scene = make_scene([_soft_shell()], SOFT_SHELL_CAM)
-    o, d, _ = pixel_rays(SOFT_SHELL_CAM)
-    s0, s1 = ellipsoid_interval(o, d, np.eye(4), (1, 1, 1))
+def march_truth(obj, cam, centre, radius, n, texture=None):
+    """Alpha of every pixel by the brute-force midpoint march (hardcase_truth.march) of n steps
+    over the pixel ray's chord of the sphere (centre, radius) enclosing the object."""
+    scene = make_scene([obj], cam)
+    o, d, _ = pixel_rays(cam)
+    s0, s1 = ellipsoid_interval(o, d, trs(centre, scale=(radius,) * 3), (1, 1, 1))
     m = np.isfinite(s0)
     truth = np.zeros(len(o))
-    truth[m] = ht.march(scene["objects"][0], o[m], d[m], s0[m], s1[m], 10000)
+    truth[m] = ht.march(scene["objects"][0], o[m], d[m], s0[m], s1[m], n, texture=texture)
+    return truth
+
+
+@functools.lru_cache(maxsize=None)
+def soft_shell_truth():
+    truth = march_truth(_soft_shell(), SOFT_SHELL_CAM, (0, 0, 0), 1.0, 10000)
     assert truth.max() > 0.5 and (truth > 0.01).mean() > 0.3
     return truth
 
@@ -740,16 +747,11 @@ def _soft_cloud(noise=False):
 @functools.lru_cache(maxsize=None)
 def soft_truth(noise):
     obj, M = _soft_cloud(noise)
-    scene = make_scene([obj], SOFT_CAM)
-    o, d, _ = pixel_rays(SOFT_CAM)
-    s0, s1 = ellipsoid_interval(o, d, trs((0.1, 0, 0), scale=(3.0, 3.0, 3.0)), (1, 1, 1))
-    m = np.isfinite(s0)
     tex = None
     if noise:
         from fclouds.textures import make_texture
-        tex = make_texture(scene["objects"][0]["material"]["texture"]).sample
-    truth = np.zeros(len(o))
-    truth[m] = ht.march(scene["objects"][0], o[m], d[m], s0[m], s1[m], 5000, texture=tex)
+        tex = make_texture(make_scene([obj], SOFT_CAM)["objects"][0]["material"]["texture"]).sample
+    truth = march_truth(obj, SOFT_CAM, (0.1, 0, 0), 3.0, 5000, texture=tex)
     assert truth.max() > 0.5
     return truth
 
@@ -797,12 +799,7 @@ BULGE_CAM = persp((0.3, -6, 1), (0, 0, 0), fov=35, w=32, h=24)
 
 @functools.lru_cache(maxsize=None)
 def bulge_truth():
-    scene = make_scene([_bulge_cloud()], BULGE_CAM)
-    o, d, _ = pixel_rays(BULGE_CAM)
-    s0, s1 = ellipsoid_interval(o, d, trs((0, 0, 0), scale=(1.7, 1.7, 1.7)), (1, 1, 1))
-    m = np.isfinite(s0)
-    truth = np.zeros(len(o))
-    truth[m] = ht.march(scene["objects"][0], o[m], d[m], s0[m], s1[m], 5000)
+    truth = march_truth(_bulge_cloud(), BULGE_CAM, (0, 0, 0), 1.7, 5000)
     assert truth.max() > 0.5 and (truth > 0.01).mean() > 0.1
     return truth
 
