@@ -96,9 +96,3 @@ def test_pass_mean_reads_a_cubic_midpoint_exactly():
     h = (x[:, 1] - x[:, 0])[:, None]
     # float32 F of magnitude 500 carries ~3e-5 of round-off into the differences
     assert np.allclose(misfit[:, 1:-1], 0.75 * np.abs(k3) * h ** 3, rtol=1e-3, atol=2e-3)
-
-
-def test_factor_is_the_clamped_ramp():
-    """s = clamp(-F / w, 0, 1): 0 outside (F >= 0), 1 past the band (F <= -w), linear within."""
-    F = np.array([1.0, 0.0, -0.01, -0.025, -0.05, -3.0], dtype=np.float32)
-    assert np.allclose(softedge.factor(F, 0.05), [0, 0, 0.2, 0.5, 1, 1])

@@ -969,9 +969,9 @@ class _Renderer:
 
     def _refine_soft_edge(self, obj, rc, rows, tm, bnd, s, ctx, Fb, misfit):
         """Steps where F is too far from the quadratic softedge.pass_mean fits to it over the
-        step (small steep bulges, bands thinner than a step) get the mean over n
-        sub-steps instead, their means from F at their boundaries as the steps' are (s is updated
-        in place; Fb: F at the step boundaries).
+        step (small steep bulges, bands thinner than a step) get the mean over n sub-steps
+        instead, their means from F at their boundaries as the steps' are (s is updated in
+        place; Fb: F at the step boundaries).
 
         A step with neighbours both sides has the fit's misfit: F errs by up to it within the
         step, over the part of the step in the band (F crosses a band w wide in w / |dF| of a

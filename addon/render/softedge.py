@@ -9,15 +9,11 @@ opaque by most of its error.  ``step_mean`` integrates s over each step instead 
 step's two ends and its midpoint: F along a ray is a polynomial (a quadratic for the base quadric
 alone), and clamp(g, 0, 1) of the quadratic g through the three values is integrated exactly,
 kinks included (Simpson's rule where g stays within [0, 1], the pieces between the crossings of
-g = 0 and g = 1 elsewhere).
+g = 0 and g = 1 elsewhere).  ``pass_mean`` does it for a pass of steps from F at their
+boundaries alone, one evaluation a step.
 """
 
 import numpy as np
-
-
-def factor(Fv, edge):
-    """The soft edge's density factor clamp(-F / w, 0, 1) of float32 F values."""
-    return np.clip(Fv * np.float32(-1.0 / edge), 0.0, 1.0)
 
 
 def step_mean(F0, Fm, F1, edge):
