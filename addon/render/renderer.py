@@ -973,9 +973,10 @@ class _Renderer:
         instead, their means from F at their boundaries as the steps' are (s is updated in
         place; Fb: F at the step boundaries).
 
-        A step with neighbours both sides has the fit's misfit: F errs by up to it within the
-        step, over the part of the step in the band (F crosses a band w wide in w / |dF| of a
-        step), so s errs by misfit / max(|dF|, w).  At a pass's ends, where the misfit is
+        A step with neighbours both sides has the fit's misfit, the two one-sided quadratics'
+        disagreement: twice what either errs by where F is a cubic, their mean erring less, so F
+        is taken to err by half of it within the step, over the part of the step in the band (F
+        crosses a band w wide in w / |dF| of a step): s errs by misfit / (2 max(|dF|, w)).  At a pass's ends, where the misfit is
         unknown, the midpoint rule's measure stands in: s'' from the second difference of the
         neighbouring steps' s, an error L^2 s'' / 24.  A step whose optical-depth error (sigma0
         L times that, times the ray's transmittance) exceeds an eighth of the tolerance is cut
@@ -991,8 +992,8 @@ class _Renderer:
         err = obj.sigma0 * _texture_max(obj) * L * d2 * (T / 24.0)
         known = np.isfinite(misfit)
         dF = np.abs(Fb[:, 1:] - Fb[:, :-1])
-        err[known] = (obj.sigma0 * _texture_max(obj) * L * T
-                      * np.minimum(misfit / np.maximum(dF, f32(obj.edge)), f32(1.0)))[known]
+        s_err = np.minimum(f32(0.5) * misfit / np.maximum(dF, f32(obj.edge)), f32(1.0))
+        err[known] = (obj.sigma0 * _texture_max(obj) * L * T * s_err)[known]
         budget = self.st.tol / 8.0
         flag = (err > budget) & (L > 0)
         # a ray that met features three or more sub-steps thin keeps its steps from growing
