@@ -976,9 +976,9 @@ class _Renderer:
         A step with neighbours both sides has the fit's misfit, the two one-sided quadratics'
         disagreement: twice what either errs by where F is a cubic, their mean erring less, so F
         is taken to err by half of it within the step, over the part of the step in the band (F
-        crosses a band w wide in w / |dF| of a step): s errs by misfit / (2 max(|dF|, w)).  At a pass's ends, where the misfit is
-        unknown, the midpoint rule's measure stands in: s'' from the second difference of the
-        neighbouring steps' s, an error L^2 s'' / 24.  A step whose optical-depth error (sigma0
+        crosses a band w wide in w / |dF| of a step): s errs by misfit / (2 max(|dF|, w)).  At a
+        pass's ends, where the misfit is unknown, the midpoint rule's measure stands in: s''
+        from the second difference of the neighbouring steps' s, an error L^2 s'' / 24.  A step whose optical-depth error (sigma0
         L times that, times the ray's transmittance) exceeds an eighth of the tolerance is cut
         into n = ceil(sqrt(that / (tol / 8))) sub-steps (2..8)."""
         m, C = s.shape
@@ -989,11 +989,12 @@ class _Renderer:
         d2[:, 0] = np.abs(s[:, 1] - s[:, 0])
         d2[:, -1] = np.abs(s[:, -1] - s[:, -2])
         T = ctx["film"].T[rows][:, None]
-        err = obj.sigma0 * _texture_max(obj) * L * d2 * (T / 24.0)
+        smax = obj.sigma0 * _texture_max(obj)                 # the largest extinction
+        err = smax * L * d2 * (T / 24.0)
         known = np.isfinite(misfit)
         dF = np.abs(Fb[:, 1:] - Fb[:, :-1])
         s_err = np.minimum(f32(0.5) * misfit / np.maximum(dF, f32(obj.edge)), f32(1.0))
-        err[known] = (obj.sigma0 * _texture_max(obj) * L * T * s_err)[known]
+        err[known] = (smax * L * T * s_err)[known]
         budget = self.st.tol / 8.0
         flag = (err > budget) & (L > 0)
         # a ray that met features three or more sub-steps thin keeps its steps from growing
@@ -1028,7 +1029,7 @@ class _Renderer:
             Fg[:, 0] = Fb[gr, gc]
             Fg[:, -1] = Fb[gr, gc + 1]
             self.stats["samples"] += int((n - 1).sum())
-            sub, _ = softedge.pass_mean(Fg, ub, obj.edge, misfit=False)
+            sub, _ = softedge.pass_mean(Fg, ub, obj.edge, with_misfit=False)
             s[gr, gc] = (sub * (np.arange(N)[None, :] < n[:, None])).sum(axis=1) / n
 
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):

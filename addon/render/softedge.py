@@ -81,7 +81,7 @@ def _positive_part(c, p, q):
     return total
 
 
-def pass_mean(Fb, bnd, edge, misfit=True):
+def pass_mean(Fb, bnd, edge, with_misfit=True):
     """Mean soft factor over each step of a pass from F at its step boundaries alone: Fb, bnd
     (rows, C + 1).  F at a step's midpoint is read from the quadratics through the step's ends
     and the next boundary on either side (their mean where both exist: exact for a cubic F with
@@ -90,7 +90,7 @@ def pass_mean(Fb, bnd, edge, misfit=True):
     midpoint sample costs.  Returns (mean, misfit): misfit, the two quadratics' disagreement at
     the midpoint (twice what either errs by for a cubic), measures how far F strays from a
     quadratic there (0 where the step, give or take that, stays out of the band; NaN where it
-    has a neighbour on one side only; None unless asked for).
+    has a neighbour on one side only; None without with_misfit).
 
     Column slices of these (rows, 8) arrays are copied out once: numpy runs an operation on a
     slice several times slower than on a whole array."""
@@ -112,12 +112,12 @@ def pass_mean(Fb, bnd, edge, misfit=True):
     nb[:, 1:-1] = both
     cnt = nb[:, :-1] + nb[:, 1:]
     curv = (dd[:, :-1] + dd[:, 1:]) / np.maximum(cnt, f32(1.0))
-    q = f32(0.25) * L * L
-    gm = f32(0.5) * (g0 + g1) - curv * q
+    hh = f32(0.25) * L * L                                  # (half a step)^2
+    gm = f32(0.5) * (g0 + g1) - curv * hh
     s, lo, hi, reach = _mean(g0, gm, g1)
-    if not misfit:
+    if not with_misfit:
         return s, None
-    misfit = np.abs(dd[:, 1:] - dd[:, :-1]) * q
+    misfit = np.abs(dd[:, 1:] - dd[:, :-1]) * hh
     misfit[cnt < 2] = np.nan
     # no error where the step's g, give or take the misfit, stays out of the band
     reach += np.fmax(misfit, f32(0.0))

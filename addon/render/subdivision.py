@@ -128,7 +128,6 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
                     dead = np.zeros(len(trip_pair), dtype=bool)
                     dead[tsel] = True
                     tsel = tsel[at]
-                    dead[tsel] = False
                     if len(tsel):
                         tcell = local[trip_pair[tsel]]
                         qlo, qhi = o.pforms.cell_range(lambda: co[tcell], index=trip_pert[tsel],
