@@ -8,8 +8,10 @@ then render it headless with ``python tools/render_blend.py examples/demo.blend 
 The .blend is generated, not committed.
 """
 import argparse
+import atexit
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -22,7 +24,8 @@ def main(argv=None):
     ap.add_argument("-o", "--output", default=os.path.join(ROOT, "examples", "demo.blend"))
     ap.add_argument("--size", type=int, nargs=2, default=(320, 180))
     a = ap.parse_args(argv)
-    tmp = tempfile.mkdtemp(prefix="fclouds_demo_")
+    tmp = tempfile.mkdtemp(prefix="fclouds_demo_")      # the built zip and its install
+    atexit.register(shutil.rmtree, tmp, True)             # after bpy lets go of it
     os.environ["HOME"] = os.path.join(tmp, "home")       # isolated user config, before bpy
     os.makedirs(os.environ["HOME"])
     r = subprocess.run([sys.executable, os.path.join(ROOT, "tools", "build_extension.py"),

@@ -7,6 +7,7 @@ extensions) and installs the extension zip built once per session by tools/build
 import importlib.util
 import json
 import os
+import shutil
 import subprocess
 import sys
 import tempfile
@@ -68,9 +69,22 @@ def extension_zip(tmp_path_factory):
 
 def run_scenario(python, name, *args, timeout=240):
     """Run tests/blender/scenarios/<name>.py ARGS in a subprocess with a fresh HOME;
-    return its JSON result (the line tagged FCLOUDS_RESULT)."""
+    return its JSON result (the line tagged FCLOUDS_RESULT). The HOME (an installed
+    extension, ~14 MB) is removed afterwards, and kept, named in the message, when the
+    scenario fails."""
     home = tempfile.mkdtemp(prefix="fclouds_home_")
-    env = dict(os.environ, HOME=home, PYTHONDONTWRITEBYTECODE="1")
+    try:
+        res = _run_in(home, python, name, args, timeout)
+    except AssertionError as e:
+        raise AssertionError(f"{e}\n(scenario HOME kept: {home})") from e
+    shutil.rmtree(home, ignore_errors=True)
+    return res
+
+
+def _run_in(home, python, name, args, timeout):
+    tmp = os.path.join(home, "tmp")          # the scenario's own temporary files go with it
+    os.makedirs(tmp)
+    env = dict(os.environ, HOME=home, TMPDIR=tmp, PYTHONDONTWRITEBYTECODE="1")
     env.pop("BLENDER_USER_CONFIG", None)
     env.pop("BLENDER_USER_SCRIPTS", None)
     env.pop("BLENDER_USER_EXTENSIONS", None)
