@@ -526,6 +526,23 @@ def test_cancel_while_the_light_grids_are_built():
     assert res.stats["light_grid_nodes"] > 0 and res.rgba[..., 3].max() > 0.5
 
 
+@pytest.mark.parametrize("threads", [1, 2])
+def test_a_failure_building_the_light_grids_reaches_the_caller(monkeypatch, threads):
+    """The rays start before the light grids are done (they wait where they first need
+    light): an error while building the grids is raised by render_scene, not lost in the
+    worker thread (no hang, no image lit by nothing)."""
+    from fclouds import lighting
+
+    def broken(self, *a, **k):
+        raise MemoryError("light grid too large")
+    monkeypatch.setattr(lighting.LightRig, "__init__", broken)
+    obj = ellipsoid((2, 1.5, 1), None, 3.0, edge=0.3)
+    sun = {"type": "sun", "direction": [0.3, 0.2, -1.0], "irradiance": 3.0}
+    scene = make_scene([obj], lights=[sun], render={"threads": threads})
+    with pytest.raises(MemoryError, match="light grid too large"):
+        render_scene(scene)
+
+
 def test_empty_scene_is_background():
     scene = make_scene([], background=[0.1, 0.2, 0.3])
     res = render_scene(scene)

@@ -331,9 +331,9 @@ class _Grid:
         # first steep cell (nodes ks, ks + 1), or the first with any medium in the neighbours
         ks = np.where(steep_col[fc], np.argmax(steep[fc], axis=1), np.argmax(dt[fc] > 0, axis=1))
         klo = np.maximum(ks - 2, 0)
-        # the columns in one group per thread, of at least 1024 columns (in several threads
+        # the columns in one group per thread, of at least 4096 columns (in several threads
         # only the calling thread polls cancel, between groups)
-        parts = max(1, min(threads, len(fc) // 1024))
+        parts = max(1, min(threads, len(fc) // 4096))
 
         def stop():
             return parts <= 1 and cancel is not None and cancel()
@@ -353,8 +353,26 @@ class _Grid:
                 cnt += len(t)
                 return dens(o + t[:, None] * dd)
 
+            def sig_rows(t, o=None, dd=None):
+                """sig at t (columns, k): each column's k points, in calls of about _GROUP
+                points (whole columns)."""
+                nonlocal cnt
+                o = co if o is None else o
+                dd = cd if dd is None else dd
+                nc, k = t.shape
+                out = np.empty((nc, k))
+                step = max(1, _GROUP // k)
+                for c0 in range(0, nc, step):
+                    if stop():
+                        raise RenderCancelled()
+                    c1 = min(nc, c0 + step)
+                    pts = o[c0:c1, None, :] + t[c0:c1, :, None] * dd[c0:c1, None, :]
+                    out[c0:c1] = dens(pts.reshape(-1, 3)).reshape(c1 - c0, k)
+                cnt += t.size
+                return out
+
             grid = s_lo[:, None] + (s_hi - s_lo)[:, None] * (np.arange(_FINE_SCAN + 1) / _FINE_SCAN)
-            pos = np.stack([sig(grid[:, m]) > 0 for m in range(_FINE_SCAN + 1)], axis=1)
+            pos = sig_rows(grid) > 0
             found = pos.any(axis=1)
             m1 = np.argmax(pos, axis=1)
             b = grid[np.arange(len(fcp)), m1]
@@ -379,13 +397,15 @@ class _Grid:
             D = np.clip(t0 + (ksat + 1) * ht - e, 0.25 * ht, _FINE_CELLS * ht)
             dl = D / _FINE_M
             ds = dl * np.linalg.norm(cd, axis=1) / 2
-            table = np.zeros((len(fcp), _FINE_M + 1))
-            acc = tau_pre.copy()
-            table[:, 0] = acc
-            for m in range(_FINE_M):
-                for off in (0.25, 0.75):
-                    acc += sig(e + (m + off) * dl) * ds
-                table[:, m + 1] = np.minimum(acc, 1e4)
+            # tau summed sample after sample (two an interval) from tau_pre, as a running sum
+            x = (np.arange(_FINE_M)[:, None] + np.array([0.25, 0.75])).ravel()
+            acc = np.empty((len(fcp), 2 * _FINE_M + 1))
+            acc[:, 0] = tau_pre
+            acc[:, 1:] = sig_rows(e[:, None] + x[None, :] * dl[:, None], co, cd) * ds[:, None]
+            np.cumsum(acc, axis=1, out=acc)
+            table = np.empty((len(fcp), _FINE_M + 1))
+            table[:, 0] = tau_pre
+            table[:, 1:] = np.minimum(acc[:, 2::2], 1e4)
             return fcp, e, table, dl, cnt
 
         cuts = np.linspace(0, len(fc), parts + 1).astype(np.int64)
@@ -502,6 +522,11 @@ class _Grid:
         # groups of whole columns, about _GROUP samples each (2^18 ran slower: out of cache), or
         # one per thread when that is fewer (large calls let the threads run side by side)
         total = int(cnt.sum())
+        if total < 4 * _GROUP:
+            # side by side, small groups run slower than one after the other (their numpy
+            # calls are short: the threads queue for the GIL), and the render's own threads
+            # start while the grids are built
+            threads = 1
         size = max(4096, min(_GROUP, -(-total // max(1, threads))))
         cum = np.cumsum(cnt)
         cuts = np.searchsorted(cum, np.arange(size, total, size), side="left") + 1

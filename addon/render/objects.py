@@ -303,8 +303,7 @@ class CompiledObject:
     def in_box(self, p):
         if self.bounds is None:
             return np.ones(len(p), dtype=bool)
-        lo, hi = self.bounds
-        return np.all((p >= lo) & (p <= hi), axis=1)
+        return in_box(p, *self.bounds)
 
     def sigma(self, p):
         """Extinction at object-space points (n, 3) (volumes only)."""
@@ -315,6 +314,16 @@ class CompiledObject:
 
     def to_object(self, points_world):
         return qd.transform(points_world, self.Minv[:3, :3], self.Minv[:3, 3])
+
+
+def in_box(p, lo, hi):
+    """Which points (n, 3) lie in the box [lo, hi], axis by axis (a reduction over the
+    3 columns of (n, 3) comparisons takes several times longer)."""
+    m = (p[:, 0] >= lo[0]) & (p[:, 0] <= hi[0])
+    for ax in (1, 2):
+        m &= p[:, ax] >= lo[ax]
+        m &= p[:, ax] <= hi[ax]
+    return m
 
 
 class CompiledScene:
@@ -337,9 +346,10 @@ class CompiledScene:
         out = np.zeros(len(points))
         for o in self.volumes:
             p = o.to_object(points)
-            lo, hi = o.box
-            m = np.all((p >= lo) & (p <= hi), axis=1)
-            if np.any(m):
+            m = in_box(p, *o.box)
+            if m.all():
+                out += o.sigma(p)
+            elif np.any(m):
                 out[m] += o.sigma(p[m])
         return out
 
@@ -349,8 +359,7 @@ class CompiledScene:
         out = np.zeros(len(points), dtype=bool)
         for o in self.surfaces:
             p = o.to_object(points)
-            lo, hi = o.box
-            m = np.all((p >= lo) & (p <= hi), axis=1)
+            m = in_box(p, *o.box)
             if np.any(m):
                 out[m] |= o.F(p[m]) <= 0
         return out

@@ -101,37 +101,55 @@ def gradient(coef, points):
     return 2.0 * points @ A + b
 
 
-def ray_coefficients(coefs, p0, d):
-    """Polynomial coefficients of K quadrics along n rays p(u) = p0 + u d.
-
-    Returns (a, b, c), each (n, K): Q_k(p0 + u d) = a u^2 + b u + c."""
-    coefs = np.asarray(coefs)
-    quad = coefs[:, :6].T                      # (6, K)
+def ray_features(p0, d):
+    """What ray_coefficients multiplies the quadrics' coefficients by, for rays p0 + u d (n, 3):
+    (f2 (6, n), f1 (6, n), f0 (10, n), d (3, n)); computed once for several sets of quadrics."""
     dx, dy, dz = d[:, 0], d[:, 1], d[:, 2]
     px, py, pz = p0[:, 0], p0[:, 1], p0[:, 2]
-    f2 = np.stack([dx * dx, dy * dy, dz * dz, dx * dy, dx * dz, dy * dz], axis=1)
-    a = f2 @ quad
+    f2 = np.stack([dx * dx, dy * dy, dz * dz, dx * dy, dx * dz, dy * dz])
     f1 = np.stack([2 * px * dx, 2 * py * dy, 2 * pz * dz,
-                   px * dy + py * dx, px * dz + pz * dx, py * dz + pz * dy], axis=1)
-    b = f1 @ quad + transform(d, coefs[:, 6:9])
-    c = phi(p0) @ coefs.T
-    return a, b, c
+                   px * dy + py * dx, px * dz + pz * dx, py * dz + pz * dy])
+    f0 = np.stack([px * px, py * py, pz * pz, px * py, px * pz, py * pz, px, py, pz,
+                   np.ones_like(px)])
+    return f2, f1, f0, np.stack([dx, dy, dz])
+
+
+def ray_coefficients(coefs, p0, d, by_quadric=False, features=None):
+    """Polynomial coefficients of K quadrics along n rays p(u) = p0 + u d.
+
+    Returns (a, b, c), each (n, K): Q_k(p0 + u d) = a u^2 + b u + c; by_quadric: each (K, n)
+    instead (one quadric's values contiguous along the rays).  features: ray_features(p0, d),
+    when already at hand."""
+    coefs = np.asarray(coefs)
+    f2, f1, f0, lin = ray_features(p0, d) if features is None else features
+    quad = coefs[:, :6]                        # (K, 6)
+    if by_quadric:
+        return quad @ f2, quad @ f1 + coefs[:, 6:9] @ lin, coefs @ f0
+    return f2.T @ quad.T, f1.T @ quad.T + lin.T @ coefs[:, 6:9].T, f0.T @ coefs.T
 
 
 def box_span(o, d, lo, hi):
     """Parameter range [tmin, tmax] of the lines o + t d (n, 3) inside the box [lo, hi] (slab
-    method; a line parallel to a slab is inside it all along or nowhere; tmin > tmax: misses)."""
-    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
-        ta = (lo - o) / d
-        tb = (hi - o) / d
-    t0 = np.minimum(ta, tb)
-    t1 = np.maximum(ta, tb)
-    par = d == 0
-    if par.any():
-        inside = ((o >= lo) & (o <= hi))[par]
-        t0[par] = np.where(inside, -np.inf, np.inf)
-        t1[par] = np.where(inside, np.inf, -np.inf)
-    return t0.max(axis=1), t1.min(axis=1)
+    method; a line parallel to a slab is inside it all along or nowhere; tmin > tmax: misses).
+    Axis by axis on contiguous copies of the columns (faster than (n, 3) temporaries)."""
+    t0 = np.full(len(o), -np.inf)
+    t1 = np.full(len(o), np.inf)
+    for ax in range(3):
+        oa = np.ascontiguousarray(o[:, ax])
+        da = np.ascontiguousarray(d[:, ax])
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            ta = (lo[ax] - oa) / da
+            tb = (hi[ax] - oa) / da
+        near = np.minimum(ta, tb)
+        far = np.maximum(ta, tb)
+        par = da == 0
+        if par.any():
+            inside = (oa[par] >= lo[ax]) & (oa[par] <= hi[ax])
+            near[par] = np.where(inside, -np.inf, np.inf)
+            far[par] = np.where(inside, np.inf, -np.inf)
+        np.maximum(t0, near, out=t0)
+        np.minimum(t1, far, out=t1)
+    return t0, t1
 
 
 def quadratic_range(a, b, c, u0, u1):

@@ -307,6 +307,7 @@ class _Renderer:
         self.volumes = [o for o in self.cscene.objects if o.kind == "volume"]
         self.rig = None
         self._rig_args = None
+        self._rig_job = None
         need_rig = self.st.lit or any(o.kind == "surface" and o.shading == "phong"
                                       for o in self.cscene.objects)
         if need_rig:
@@ -367,22 +368,36 @@ class _Renderer:
         # costs more than the empty space it would skip
         min_depth = 0.0 if self.exact or not self.volumes else \
             2.0 * min(st.steps[o.index] for o in self.volumes)
-        # the light grids are built while the cells are subdivided (they are independent)
-        with ThreadPoolExecutor(1) as pool:
-            rig_job = pool.submit(self._build_rig) if self._rig_args is not None else None
-            try:
-                leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats,
-                                   min_depth=min_depth, cancel=self.check_cancel)
-                self.check_cancel()
-                while rig_job is not None and not rig_job.done():
-                    wait([rig_job], timeout=0.1)
-                    self.check_cancel()
-            except BaseException:
-                self._stop.set()            # the grids stop at their next poll
-                raise
-            if rig_job is not None:
-                rig_job.result()
-                self.stats.update(self.rig.stats)
+        # the light grids are built while the cells are subdivided and the first rays start
+        # (a batch waits for them where it first needs light: _light_rig)
+        rig_pool = ThreadPoolExecutor(1) if self._rig_args is not None else None
+        try:
+            if rig_pool is not None:
+                self._rig_job = rig_pool.submit(self._build_rig)
+            leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats,
+                               min_depth=min_depth, cancel=self.check_cancel)
+            self.check_cancel()
+            return self._march(leaves)
+        except BaseException:
+            self._stop.set()            # the grids stop at their next poll
+            raise
+        finally:
+            if rig_pool is not None:
+                rig_pool.shutdown(wait=True)
+
+    def _light_rig(self):
+        """The light grids, once built (waited for; cancel polled meanwhile by the calling
+        thread)."""
+        job = self._rig_job
+        while not job.done():
+            wait([job], timeout=0.1)
+            self.check_cancel()
+        job.result()                   # the build's exception, if it raised
+        return self.rig
+
+    def _march(self, leaves):
+        """Every batch of rays through the cells (leaves); the result."""
+        cam, st = self.camera, self.st
         offsets = _subpixel(st.spp)
         W, H = cam.width, cam.height
         npx = W * H
@@ -507,6 +522,8 @@ class _Renderer:
             rgba = np.concatenate([rgb, (1.0 - T)[:, None]], axis=1).astype(np.float32)
             T_out = T.astype(np.float32)
             depth_out = np.where(np.isfinite(depth_acc), depth_acc, 1e10).astype(np.float32)
+        if self._rig_job is not None:
+            self._stats.update(self._light_rig().stats)
         self._stats["seconds"] = time.perf_counter() - self.t_start
         self._stats["threads"] = self.threads
         if self.progress is not None:
@@ -639,7 +656,8 @@ class _Renderer:
             tex = obj.texture_value(po)
             tval = tex.astype(np.float64) if tex is not None else np.ones(len(hit))
             col = obj.color(tval) if callable(obj.color) else np.broadcast_to(obj.color, (len(hit), 3))
-            if obj.shading == "phong" and self.rig is not None:
+            if obj.shading == "phong" and self._rig_job is not None:
+                self._light_rig()
                 g = obj.gradient(po)
                 nw = g @ obj.Minv[:3, :3]          # outward normal in the world (grad F)
                 vis = self._surface_visibility(pw, nw, ctx)
@@ -658,6 +676,7 @@ class _Renderer:
         scale = float(np.linalg.norm(ext[1] - ext[0])) if ext is not None else 1.0
         origins = points + (1e-6 * scale) * un          # just outside the surface itself
         out = []
+        self._light_rig()
         for e in self.rig_surfaces.entries:
             if e["kind"] == "sun":
                 dirs = np.broadcast_to(-e["dir"], (n, 3)).copy()
@@ -1102,10 +1121,11 @@ class _Renderer:
             alb = obj.albedo(tex if tex is not None else np.ones((m, C))).astype(f32)
         else:
             alb = obj.albedo.astype(f32)
-        if self.rig is not None:
+        if self._rig_job is not None:
+            rig = self._light_rig()
             lit = np.flatnonzero(sg > 0)
             S = np.zeros((m, C, 3), dtype=f32)
-            S.reshape(-1, 3)[lit] = self.rig.inscatter_rays(
+            S.reshape(-1, 3)[lit] = rig.inscatter_rays(
                 ctx["origins"], ctx["dirs"], ctx["film"].udirs, np.take(rows, lit // C),
                 np.take(tl, lit), *obj.phase, cache=ctx.setdefault("light_cache", {}))
             L = bnd[:, 1:] - bnd[:, :-1]
@@ -1127,7 +1147,7 @@ class _Renderer:
                 li2, lc2 = np.nonzero((q > 0) & (cnt == 0) & (Lin > 0))
                 if len(li2):
                     half = 0.5 * Lin[li2, lc2]
-                    S2 = self.rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
+                    S2 = rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
                                                  rows[need[li2]], tn[li2, lc2] + half, *obj.phase,
                                                  cache=ctx["light_cache"])
                     q2 = S2.sum(axis=1)

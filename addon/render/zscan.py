@@ -88,10 +88,13 @@ def _quadratic_roots(a, b, c):
     """(discriminant, smaller root, larger root) of a u^2 + b u + c (arrays; the roots are
     meaningless where the discriminant is negative or a = 0), without cancellation:
     q = -(b + sign(b) sqrt(disc)) / 2, roots q/a and c/q."""
-    disc = b * b - 4.0 * a * c
+    disc = b * b
+    disc -= 4.0 * a * c
     with np.errstate(divide="ignore", invalid="ignore"):
-        sq = np.sqrt(np.maximum(disc, 0.0))
-        q = -0.5 * (b + np.where(b >= 0, sq, -sq))
+        q = np.sqrt(np.maximum(disc, 0.0))
+        np.copysign(q, b, out=q)
+        q += b
+        q *= -0.5
         r1 = q / a
         r2 = c / q
         zero = q == 0
@@ -128,9 +131,10 @@ class RayCoefficients:
 
     def __init__(self, obj, origins, dirs, perts, t_lo=None, t_hi=None, rows=None,
                  hull_only=False):
-        """rows: the rays (indices) that need coefficients; the others get zeros.  hull_only:
+        """rows: the rays (indices) that need coefficients; the others get no perturbations and
+        an empty clip range (and, when they are most rays, zero coefficients).  hull_only:
         only clip0/clip1 (the perturbations' coefficients are not kept: K = 0)."""
-        if rows is not None:
+        if rows is not None and 2 * len(rows) < len(origins):
             full_n = len(origins)
             sub = RayCoefficients(obj, origins[rows], dirs[rows], perts,
                                   None if t_lo is None else t_lo[rows],
@@ -148,6 +152,12 @@ class RayCoefficients:
             self.K = sub.K
             self.pert_evals_saved = sub.pert_evals_saved
             return
+        # most rays wanted (or all): every ray gets its coefficients (cheaper than scattering
+        # the wanted ones into full arrays), the others no perturbations and an empty clip range
+        unwanted = None
+        if rows is not None:
+            unwanted = np.ones(len(origins), dtype=bool)
+            unwanted[rows] = False
         Minv = obj.Minv
         n = len(origins)
         self.o = qd.transform(origins, Minv[:3, :3], Minv[:3, 3])
@@ -158,14 +168,10 @@ class RayCoefficients:
         self.tm = np.einsum("ij,ij->i", centre - self.o, self.d) / dd
         p0 = self.o + self.tm[:, None] * self.d
         perts = np.asarray(perts, dtype=np.int64)
-        # the base quadric and the perturbations in one product (up to CHUNK values at once)
-        step = max(1, self.CHUNK // max(1, len(perts)))
-        first = qd.ray_coefficients(np.concatenate([obj.coef[None], obj.pcoef[perts]]),
-                                    p0[:step], self.d[:step])
-        a, b, c = (x[:, 0] for x in first)
-        if n > step:
-            rest = qd.ray_coefficients(obj.coef[None], p0[step:], self.d[step:])
-            a, b, c = (np.concatenate([x, y[:, 0]]) for x, y in zip((a, b, c), rest))
+        feats = qd.ray_features(p0, self.d) if len(perts) and n <= self.CHUNK // len(perts) \
+            else None
+        a, b, c = (x[0] for x in qd.ray_coefficients(obj.coef[None], p0, self.d,
+                                                      by_quadric=True, features=feats))
         self.base = np.stack([a, b, c], axis=1)
         self.K = 0
         self.A = self.B = self.C = self.amp = None
@@ -174,63 +180,84 @@ class RayCoefficients:
         # chord united with the bulges' chords (unbounded where a quadric's is)
         hull_lo, hull_hi = _chord(a, b, c)
         if len(perts):
-            u_lo = (np.full(n, -np.inf) if t_lo is None else t_lo - self.tm)
-            u_hi = (np.full(n, np.inf) if t_hi is None else t_hi - self.tm)
+            u_lo = None if t_lo is None else t_lo - self.tm
+            u_hi = None if t_hi is None else t_hi - self.tm
+            amp_p = obj.amp[perts]
             parts = []
+            # the perturbations' coefficients laid out (K, rays): each perturbation's values are
+            # contiguous, and so are the reductions over them (up to CHUNK values at once)
+            step = max(1, self.CHUNK // len(perts))
             for s0 in range(0, n, step):
                 sl = slice(s0, min(n, s0 + step))
-                if s0 == 0:
-                    A, B, C = (x[:, 1:] for x in first)
-                else:
-                    A, B, C = qd.ray_coefficients(obj.pcoef[perts], p0[sl], self.d[sl])
-                amp = np.broadcast_to(obj.amp[perts], A.shape)
+                A, B, C = qd.ray_coefficients(obj.pcoef[perts], p0[sl], self.d[sl],
+                                              by_quadric=True, features=feats)
                 disc, lo_r, hi_r = _quadratic_roots(A, B, C)
                 # A < 0: support is [lo_r, hi_r] (empty without real roots); otherwise unbounded
                 bounded = A < 0
                 touch = disc > 0
-                if t_lo is not None:
-                    touch &= hi_r > u_lo[sl, None]
-                if t_hi is not None:
-                    touch &= lo_r < u_hi[sl, None]
+                if u_lo is not None:
+                    touch &= hi_r > u_lo[None, sl]
+                if u_hi is not None:
+                    touch &= lo_r < u_hi[None, sl]
                 if not bounded.all():
                     touch = np.where(bounded, touch, ~((A == 0) & (B == 0) & (C <= 0)))
                     lo_r[~bounded] = -np.inf
                     hi_r[~bounded] = np.inf
-                touch &= amp != 0
-                bulge = touch & (amp < 0)
+                touch[amp_p == 0] = False
+                if unwanted is not None:
+                    touch[:, unwanted[sl]] = False
+                bulge = touch & (amp_p < 0)[:, None]
                 # the bulges' chords (masked assignments: several times faster than where)
                 lo_r[~bulge] = np.inf
                 hi_r[~bulge] = -np.inf
-                lo_b = lo_r.min(axis=1)
-                hi_b = hi_r.max(axis=1)
-                hull_lo[sl] = np.minimum(hull_lo[sl], lo_b)
-                hull_hi[sl] = np.maximum(hull_hi[sl], hi_b)
+                hull_lo[sl] = np.minimum(hull_lo[sl], lo_r.min(axis=0))
+                hull_hi[sl] = np.maximum(hull_hi[sl], hi_r.max(axis=0))
                 if hull_only:
                     continue
-                k = int(touch.sum(axis=1).max()) if touch.size else 0
-                if 4 * k > 3 * A.shape[1]:
+                live = touch.sum(axis=0)
+                k = int(live.max()) if live.size else 0
+                K = len(perts)
+                if 4 * k > 3 * K:
                     # some ray keeps nearly all: no compaction (it would save less than it
                     # costs), the others' amplitudes zeroed
-                    k = A.shape[1]
-                    parts.append((A, B, C, np.where(touch, amp, 0.0), k))
+                    amp = np.where(touch, amp_p[:, None], 0.0)
+                    parts.append(tuple(np.ascontiguousarray(x.T) for x in (A, B, C, amp))
+                                 + (K,))
                     continue
                 # each ray's live perturbations to its first slots, in order (the rest zero)
-                ri, ci = np.nonzero(touch)
-                slot = (np.cumsum(touch, axis=1) - 1)[ri, ci]
+                m = touch.shape[1]
+                if k == 0:
+                    parts.append((np.zeros((m, 0)),) * 4 + (0,))
+                    continue
+                # slot of (perturbation p, ray r): how many of r's perturbations before p are live
+                slot = np.empty(touch.shape, dtype=np.int64)
+                cnt = np.arange(0, m * k, k, dtype=np.int64)      # the ray's first slot
+                for p_ in range(len(perts)):
+                    slot[p_] = cnt
+                    cnt += touch[p_]
+                src = np.flatnonzero(touch)
+                pk = src // m
+                dst = np.take(slot.ravel(), src)
 
-                def pack(x):
-                    out = np.zeros((len(x), k))
-                    out[ri, slot] = x[ri, ci]
-                    return out
-                parts.append((pack(A), pack(B), pack(C), pack(amp), k))
+                def pack(vals):
+                    out = np.zeros(m * k)
+                    out[dst] = vals
+                    return out.reshape(m, k)
+                parts.append(tuple(pack(np.take(x.ravel(), src)) for x in (A, B, C))
+                             + (pack(amp_p[pk]), k))
             self.K = max((p[4] for p in parts), default=0)
             if self.K:
                 def pad(x):
+                    if x.shape[1] == self.K:
+                        return x
                     return np.pad(x, ((0, 0), (0, self.K - x.shape[1])))
-                self.A = np.concatenate([pad(p[0]) for p in parts])
-                self.B = np.concatenate([pad(p[1]) for p in parts])
-                self.C = np.concatenate([pad(p[2]) for p in parts])
-                self.amp = np.concatenate([pad(p[3]) for p in parts])
+                if len(parts) == 1:
+                    self.A, self.B, self.C, self.amp = (pad(x) for x in parts[0][:4])
+                else:
+                    self.A = np.concatenate([pad(p[0]) for p in parts])
+                    self.B = np.concatenate([pad(p[1]) for p in parts])
+                    self.C = np.concatenate([pad(p[2]) for p in parts])
+                    self.amp = np.concatenate([pad(p[3]) for p in parts])
         self.pert_evals_saved = len(perts) - self.K
         # clip box along each ray, in t
         if obj.bounds is not None:
@@ -245,6 +272,9 @@ class RayCoefficients:
                                     + self.tm)
             self.clip1 = np.minimum(self.clip1, np.where(np.isfinite(pad), hull_hi + pad, hull_hi)
                                     + self.tm)
+        if unwanted is not None:
+            self.clip0[unwanted] = np.inf
+            self.clip1[unwanted] = -np.inf
 
     @staticmethod
     def assemble(n, parts):
