@@ -34,10 +34,16 @@ SUN = {"type": "sun", "direction": [0.45, 0.55, -0.7], "color": [1.0, 0.97, 0.9]
 AMBIENT = {"type": "ambient", "color": [0.25, 0.32, 0.45]}
 
 
+#: render.parallel for every scene built here (speed_vs_error.py --parallel), None: the scene's own
+PARALLEL = None
+
+
 def _finish(data, width, height, **render):
     data = copy.deepcopy(data)
     data["camera"]["width"], data["camera"]["height"] = int(width), int(height)
     r = dict(data.get("render") or {})
+    if PARALLEL is not None:
+        r["parallel"] = PARALLEL
     r.update(render)
     data["render"] = r
     return sc.validate(data, base_dir=BASE_DIR)

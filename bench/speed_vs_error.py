@@ -77,17 +77,27 @@ def timed_render(scene, runs, slow):
     return statistics.median(times), res, len(times)
 
 
+def _save_pruned(path, stem, save):
+    """save(path), then remove the cache's other files for stem (made by other renderer sources
+    or scene versions: never read again)."""
+    CACHE.mkdir(parents=True, exist_ok=True)
+    save(path)
+    for old in CACHE.glob(stem + "_*" + path.suffix):
+        if old != path and old.stem.count("_") == path.stem.count("_"):
+            old.unlink()
+
+
 def reference(name, builder, res, tol, max_step):
     sc = builder(*res, tolerance=tol, max_step=max_step)
     key = scenes.scene_hash(sc, RENDERER)
-    path = CACHE / f"ref_{name}_{res[0]}x{res[1]}_{key}.npy"
+    stem = f"ref_{name}_{res[0]}x{res[1]}"
+    path = CACHE / f"{stem}_{key}.npy"
     if path.exists():
         return np.load(path), sc, None
     t = time.perf_counter()
     img = fclouds.render_scene(sc, base_dir=scenes.BASE_DIR).rgba
     dt = time.perf_counter() - t
-    CACHE.mkdir(parents=True, exist_ok=True)
-    np.save(path, img)
+    _save_pruned(path, stem, lambda p: np.save(p, img))
     return img, sc, dt
 
 
@@ -132,7 +142,7 @@ def brute_check(name, sc, ref, cfg):
         fine = brute(h)
         secs = time.perf_counter() - t
         coarse = brute(2 * h)
-        np.savez(path, fine=fine, coarse=coarse, secs=secs)
+        _save_pruned(path, f"bf_{name}", lambda p: np.savez(p, fine=fine, coarse=coarse, secs=secs))
     x0, y0, x1, y1 = crop
     rc = ref[y0:y1, x0:x1]
     return dict(crop=crop, step=h, secs=secs, ref_vs_bf=err_metric(rc, fine),
@@ -171,19 +181,24 @@ def monotone(points):
     return out
 
 
-def mem_child(w, h):
-    """Peak memory of a demo render in a fresh interpreter.
+def mem_child(w, h, mode="processes"):
+    """Peak memory of a demo render in a fresh interpreter, render.parallel = mode: the main
+    process's and, in processes mode, each worker's (summed: what the render holds at most).
 
     ru_maxrss is not usable alone: Linux carries the parent's high-water mark over fork + exec, so the
-    child first resets its peak (``/proc/self/clear_refs`` = 5) and reads VmHWM at the end."""
+    child first resets its peak (``/proc/self/clear_refs`` = 5) and reads VmHWM at the end (the
+    workers are started afresh by the render: their VmHWM is theirs)."""
     code = (
         "import resource, sys, time, json; sys.path.insert(0, %r); import scenes, fclouds;"
+        "from fclouds import parallel;"
         "open('/proc/self/clear_refs', 'w').write('5');"
-        "hwm = lambda: int([l for l in open('/proc/self/status') if l.startswith('VmHWM')][0].split()[1]);"
-        "r0 = hwm(); s = scenes.demo(%d, %d); t = time.perf_counter();"
+        "hwm = lambda p='self': int([l for l in open('/proc/%%s/status' %% p) if l.startswith('VmHWM')][0].split()[1]);"
+        "r0 = hwm(); s = scenes.demo(%d, %d, parallel=%r); t = time.perf_counter();"
         "res = fclouds.render_scene(s, base_dir=scenes.BASE_DIR); dt = time.perf_counter() - t;"
-        "print(json.dumps(dict(before_kb=r0, peak_kb=hwm(), ru_maxrss_kb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss,"
-        " seconds=dt, tol=s['render']['tolerance'])))" % (str(HERE), w, h))
+        "wk = [hwm(p.pid) for p in parallel._pool.procs] if parallel._pool is not None else [];"
+        "print(json.dumps(dict(before_kb=r0, main_kb=hwm(), workers_kb=wk, peak_kb=hwm() + sum(wk),"
+        " ru_maxrss_kb=resource.getrusage(resource.RUSAGE_SELF).ru_maxrss, mode=res.stats['parallel'],"
+        " seconds=dt, tol=s['render']['tolerance'])))" % (str(HERE), w, h, mode))
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=1800)
     if out.returncode != 0:
         return dict(error=out.stderr[-2000:])
@@ -203,8 +218,10 @@ def redo_memory(quick=False, measure=True, tag=""):
     cfg = QUICK if quick else FULL
     mw, mh = cfg["mem_res"]
     if measure:
-        data["scaling"]["memory"] = dict(res=f"{mw}x{mh}", **mem_child(mw, mh))
+        data["scaling"]["memory"] = dict(res=f"{mw}x{mh}", **mem_child(mw, mh, "processes"))
         log(data["scaling"]["memory"])
+        data["scaling"]["memory_threads"] = dict(res=f"{mw}x{mh}", **mem_child(mw, mh, "threads"))
+        log(data["scaling"]["memory_threads"])
     (CACHE / f"results{suffix}.json").write_text(json.dumps(data, indent=1, default=str))
     a = argparse.Namespace(quick=quick, scenes=",".join(scenes.SCENES), no_hd=False, no_scaling=False,
                            tag=tag)
@@ -224,7 +241,10 @@ def main(argv=None):
     ap.add_argument("--report-only", action="store_true", help="rewrite the report from bench/cache/results.json")
     ap.add_argument("--tag", default="", help="results in speed_vs_error_TAG.{md,svg} (e.g. a run in "
                     "another environment: --tag bpy5 with .venv-bpy5/bin/python)")
+    ap.add_argument("--parallel", choices=["auto", "threads", "processes"], default="processes",
+                    help="render.parallel of the renderer's runs (the naive baseline is one thread)")
     a = ap.parse_args(argv)
+    scenes.PARALLEL = a.parallel
     if a.report_only:
         return redo_memory(a.quick, measure=False, tag=a.tag) or 0
     if a.memory_only:
@@ -235,7 +255,7 @@ def main(argv=None):
     CACHE.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
     W, H = cfg["res"]
-    data = dict(cfg={k: v for k, v in cfg.items()}, scenes={})
+    data = dict(cfg=dict(cfg, parallel=a.parallel), scenes={})
     for name in names:
         b = scenes.SCENES[name]
         log(f"== {name}: reference {W}x{H} tol {cfg['ref_tol']}")
@@ -313,6 +333,21 @@ def main(argv=None):
             hd[name] = dict(ref_secs=rs, rows=rows)
     data["hd"] = hd
 
+    # threads against worker processes ------------------------------------------------------------
+    modes = []
+    if not a.no_hd:
+        for name, (w, h) in (("target", cfg["res"]), ("target", cfg["hd"]), ("demo", cfg["hd"])):
+            if name not in names:
+                continue
+            row = dict(scene=name, res=f"{w}x{h}", tol=0.05)
+            for mode in ("threads", "processes"):
+                row[mode], res, _ = timed_render(scenes.SCENES[name](w, h, tolerance=0.05, parallel=mode),
+                                                 cfg["runs"], 8.0)
+                assert res.stats["parallel"] == mode
+            modes.append(row)
+            log(f"   {name} {w}x{h} tol 0.05: threads {row['threads']:.3f} s, processes {row['processes']:.3f} s")
+    data["modes"] = modes
+
     # scaling ------------------------------------------------------------------------------------
     scal = {}
     if not a.no_scaling:
@@ -346,8 +381,10 @@ def main(argv=None):
         scal["density"] = rows
         mw, mh = cfg["mem_res"]
         log(f"== memory {mw}x{mh} (subprocess)")
-        scal["memory"] = dict(res=f"{mw}x{mh}", **mem_child(mw, mh))
+        scal["memory"] = dict(res=f"{mw}x{mh}", **mem_child(mw, mh, "processes"))
         log(f"   {scal['memory']}")
+        scal["memory_threads"] = dict(res=f"{mw}x{mh}", **mem_child(mw, mh, "threads"))
+        log(f"   {scal['memory_threads']}")
     data["scaling"] = scal
     data["wall"] = time.perf_counter() - t_all
     suffix = _suffix(a.quick, a.tag)
@@ -401,11 +438,13 @@ def _targets(data, cfg):
         out.append((f"dense (σ0 ×{dense['factor']:g}) no slower than thin (σ0 ×{thin['factor']:g})",
                     f"{dense['secs']:.3f} s vs {thin['secs']:.3f} s (pass = within 5% timing noise)",
                     dense["secs"] <= thin["secs"] * 1.05))
-    if sc.get("memory") and "peak_kb" in sc["memory"]:
-        m = sc["memory"]
-        gb = m["peak_kb"] / 2 ** 20
-        out.append((f"{m['res']} render under 2 GB peak", f"{gb:.2f} GB peak RSS ({m['seconds']:.1f} s, tol {m['tol']:g})",
-                    gb < 2.0))
+    for key in ("memory", "memory_threads"):
+        m = sc.get(key)
+        if m and "peak_kb" in m:
+            gb = m["peak_kb"] / 2 ** 20
+            who = " (caller + workers)" if m.get("workers_kb") else ""
+            out.append((f"{m['res']} render under 2 GB peak, {m.get('mode', 'threads')}",
+                        f"{gb:.2f} GB peak RSS{who} ({m['seconds']:.1f} s, tol {m['tol']:g})", gb < 2.0))
     return out
 
 
@@ -427,6 +466,8 @@ def write_report(data, a, cfg, suffix):
         cmd += " --no-hd"
     if a.no_scaling:
         cmd += " --no-scaling"
+    if getattr(a, "parallel", "processes") != "processes":
+        cmd += f" --parallel {a.parallel}"
     L.append("# Speed against error (issue 5)\n")
     L.append(f"Command: `{cmd}` — {data['wall'] / 60:.1f} min wall.  ")
     L.append(f"Machine: nproc = {os.cpu_count()}, {platform.processor() or platform.machine()}, "
@@ -442,7 +483,9 @@ def write_report(data, a, cfg, suffix):
     L.append("**Error** = RMSE over all pixels and the four channels of the linear premultiplied RGBA image, "
              "divided by the mean of the reference's RGB (the quantity `render.tolerance` is meant to bound, "
              "docs/scene-format.md). **Time** = wall time of `render_scene` (everything: compile, light grids, "
-             f"subdivision, march), median of {cfg['runs']} runs (1 run when the first exceeds {cfg['slow']:g} s).\n")
+             f"subdivision, march), median of {cfg['runs']} runs (1 run when the first exceeds {cfg['slow']:g} s); "
+             f"the renderer's runs with `render.parallel` = {cfg.get('parallel', 'auto')} "
+             f"({os.cpu_count()} workers), the naive baseline in one thread.\n")
     L.append(f"**Reference** = our renderer at tolerance {cfg['ref_tol']:g}, max_step {cfg['ref_max_step']}, "
              f"at {W}x{H}, cached in bench/cache/ by scene and renderer-source hash. It is checked on a "
              f"{cfg['crop']}×{cfg['crop']} crop against the brute-force integrator of bench/naive.py (uniform steps h "
@@ -514,6 +557,16 @@ def write_report(data, a, cfg, suffix):
         for n, d in data["hd"].items():
             L.append(f"| {n} | " + " | ".join(f"{r['secs']:.3f} s / {100 * r['err']:.2f}%" for r in d["rows"]) + " |")
         L.append("")
+    if data.get("modes"):
+        L.append("## Threads against worker processes (`render.parallel`)\n")
+        L.append(f"The same images (bit for bit); {os.cpu_count()} threads or worker processes, median of "
+                 f"{cfg['runs']} runs, workers already started. Inside Blender renders run in threads.\n")
+        L.append("| scene | resolution | tolerance | threads s | processes s | threads / processes |")
+        L.append("|---|---|---|---|---|---|")
+        for r in data["modes"]:
+            L.append(f"| {r['scene']} | {r['res']} | {r['tol']:g} | {r['threads']:.3f} | {r['processes']:.3f} | "
+                     f"{r['threads'] / r['processes']:.2f}× |")
+        L.append("")
     sc = data["scaling"]
     if sc:
         L.append("## Scaling (tolerance 0.01)\n")
@@ -532,13 +585,21 @@ def write_report(data, a, cfg, suffix):
         L.append("|---|---|---|---|---|")
         for r in sc["density"]:
             L.append(f"| {r['factor']:g} | {r['sigma0']:g} | {r['secs']:.3f} | {r['samples']} | {r['terminated']} |")
-        m = sc["memory"]
-        if "peak_kb" in m:
-            L.append(f"\nPeak memory, demo scene at {m['res']} (its own tolerance {m['tol']:g}), fresh subprocess, "
-                     f"VmHWM after resetting the peak: **{m['peak_kb'] / 2 ** 20:.2f} GB** (after imports {m['before_kb'] / 2 ** 20:.2f} GB), "
-                     f"{m['seconds']:.1f} s.\n")
-        else:
-            L.append(f"\nPeak memory: failed: {m.get('error', '')}\n")
+        for key in ("memory", "memory_threads"):
+            m = sc.get(key)
+            if m is None:
+                continue
+            if "peak_kb" not in m:
+                L.append(f"\nPeak memory: failed: {m.get('error', '')}\n")
+                continue
+            mode = m.get("mode", "threads")
+            parts = ""
+            if m.get("workers_kb"):
+                parts = (f": the caller {m['main_kb'] / 2 ** 20:.2f} GB + its {len(m['workers_kb'])} worker "
+                         "processes " + " + ".join(f"{k / 2 ** 20:.2f}" for k in m["workers_kb"]) + " GB")
+            L.append(f"\nPeak memory, demo scene at {m['res']} in {mode} (its own tolerance {m['tol']:g}), fresh "
+                     f"subprocess, VmHWM after resetting the peak: **{m['peak_kb'] / 2 ** 20:.2f} GB**{parts} "
+                     f"(after imports {m['before_kb'] / 2 ** 20:.2f} GB), {m['seconds']:.1f} s.\n")
     L.append("## Issue 5 targets\n")
     L.append("| target | measured | pass |")
     L.append("|---|---|---|")

@@ -17,7 +17,7 @@ import math
 import os
 import threading
 import time
-from concurrent.futures import ThreadPoolExecutor, wait, FIRST_COMPLETED
+from concurrent.futures import FIRST_COMPLETED, Future, ThreadPoolExecutor, wait
 
 import numpy as np
 
@@ -27,7 +27,7 @@ from .errors import RenderCancelled
 from .indexing import ranges
 from .objects import compile_scene
 from .subdivision import subdivide
-from . import quadrics as qd, softedge, zscan
+from . import parallel, quadrics as qd, softedge, zscan
 from .allocator import reuse_freed_memory
 from .blas import single_threaded_blas
 
@@ -82,6 +82,7 @@ class _Settings:
         self.seed = int(r.get("seed", 0))
         self.leaf = int(r.get("leaf_tile", 16))
         self.multiple_scattering = r.get("multiple_scattering")
+        self.parallel = r.get("parallel", "auto")
         self.background = np.asarray(scene.get("background", [0, 0, 0]), dtype=np.float64)
         self.film_transparent = bool(scene.get("film_transparent", False))
         lights = scene.get("lights", []) or []
@@ -279,6 +280,67 @@ def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_ti
     return tiles, batch_of, cuts
 
 
+class _Output:
+    """The image the batches are gathered into (each batch's pixels, or its samples' sums
+    when there are several a pixel)."""
+
+    def __init__(self, st, camera):
+        self.st = st
+        self.W, self.H = camera.width, camera.height
+        npx = self.W * self.H
+        self.one = st.spp == 1
+        if self.one:
+            # one ray per pixel: each pixel is written once, straight into the float32 outputs
+            # (pixels no batch renders see the background: alpha 0, T 1, depth 1e10)
+            self.rgba = np.empty((npx, 4), dtype=np.float32)
+            self.rgba[:, :3] = 0.0 if st.film_transparent else st.background
+            self.rgba[:, 3] = 0.0
+            self.T = np.ones(npx, dtype=np.float32)
+            self.depth = np.full(npx, 1e10, dtype=np.float32)
+        else:
+            self.rgb_acc = np.zeros((npx, 3))
+            self.T_acc = np.zeros(npx)
+            self.depth_acc = np.full(npx, np.inf)
+            self.processed = np.zeros(npx, dtype=bool)
+
+    def gather(self, res, stats):
+        """One batch's (pix, rgb, T, depth, counters) into the image (None: an empty batch);
+        its counters added to stats."""
+        if res is None:
+            return
+        pix, rgb_b, T_b, d_b, bstats = res
+        if self.one:
+            # a batch's pixels are distinct and no other batch has them
+            self.rgba[pix, :3] = rgb_b
+            self.rgba[pix, 3] = 1.0 - T_b
+            self.T[pix] = T_b
+            self.depth[pix] = np.where(np.isfinite(d_b), d_b, 1e10)
+        else:
+            self.processed[pix] = True
+            np.add.at(self.rgb_acc, pix, rgb_b)
+            np.add.at(self.T_acc, pix, T_b)
+            np.minimum.at(self.depth_acc, pix, d_b)
+        for k, v in bstats.items():
+            stats[k] += v
+
+    def images(self):
+        """(rgba (H, W, 4), depth (H, W), T (H, W)), float32."""
+        st, W, H = self.st, self.W, self.H
+        if self.one:
+            rgba, T, depth = self.rgba, self.T, self.depth
+        else:
+            T_acc, rgb_acc = self.T_acc, self.rgb_acc
+            T_acc[~self.processed] = st.spp        # tiles with nothing in them
+            if not st.film_transparent:
+                rgb_acc[~self.processed] = st.spp * st.background
+            rgb = rgb_acc / st.spp
+            T = T_acc / st.spp
+            rgba = np.concatenate([rgb, (1.0 - T)[:, None]], axis=1).astype(np.float32)
+            T = T.astype(np.float32)
+            depth = np.where(np.isfinite(self.depth_acc), self.depth_acc, 1e10).astype(np.float32)
+        return rgba.reshape(H, W, 4), depth.reshape(H, W), T.reshape(H, W)
+
+
 class _Renderer:
     def __init__(self, scene, base_dir, progress, cancel, width, height, occluder_depth):
         self.t_start = time.perf_counter()
@@ -362,28 +424,58 @@ class _Renderer:
 
     # ------------------------------------------------------------------------------------------
     def run(self):
-        cam, st = self.camera, self.st
-        self.check_cancel()
-        # the marched Z-scan steps through its cells: splitting them finer than a few steps
-        # costs more than the empty space it would skip
-        min_depth = 0.0 if self.exact or not self.volumes else \
-            2.0 * min(st.steps[o.index] for o in self.volumes)
-        # the light grids are built while the cells are subdivided and the first rays start
-        # (a batch waits for them where it first needs light: _light_rig)
+        """The whole render in this process: cells, light grids, every batch; the result."""
         rig_pool = ThreadPoolExecutor(1) if self._rig_args is not None else None
         try:
+            # the light grids are built while the cells are subdivided and the first rays start
+            # (a batch waits for them where it first needs light: _light_rig)
             if rig_pool is not None:
                 self._rig_job = rig_pool.submit(self._build_rig)
-            leaves = subdivide(cam, self.cscene, leaf=st.leaf, stats=self.stats,
-                               min_depth=min_depth, cancel=self.check_cancel)
-            self.check_cancel()
-            return self._march(leaves)
+            self._plan(self._subdivide(), self.threads if self.threads > 1 else 1)
+            out = _Output(self.st, self.camera)
+            self._run_batches(out)
+            return self.finish(out)
         except BaseException:
             self._stop.set()            # the grids stop at their next poll
             raise
         finally:
             if rig_pool is not None:
                 rig_pool.shutdown(wait=True)
+
+    def run_shard(self, k, n, emit):
+        """A worker process's share of a render split n ways (parallel.py): cells and light
+        grids (each worker builds its own, one after the other: no thread to contend with), the
+        batches bi = k, k + n, ... of the same n-way plan the threads would run; emit(bi, nb,
+        result) for each.  Returns the render's counters other than the batches' own."""
+        if self._rig_args is not None:
+            self._rig_job = Future()
+            try:
+                self._build_rig()
+            except BaseException as e:
+                self._rig_job.set_exception(e)
+                raise
+            self._rig_job.set_result(None)
+        self._plan(self._subdivide(), n)
+        for bi in range(k, self.nb, n):
+            emit(bi, self.nb, self._batch(bi))
+        if self.nb <= k:
+            emit(None, self.nb, None)
+        stats = {key: v for key, v in self._stats.items() if key not in BATCH_COUNTERS}
+        if self._rig_job is not None:
+            stats.update(self.rig.stats)
+        return stats
+
+    def _subdivide(self):
+        st = self.st
+        self.check_cancel()
+        # the marched Z-scan steps through its cells: splitting them finer than a few steps
+        # costs more than the empty space it would skip
+        min_depth = 0.0 if self.exact or not self.volumes else \
+            2.0 * min(st.steps[o.index] for o in self.volumes)
+        leaves = subdivide(self.camera, self.cscene, leaf=st.leaf, stats=self.stats,
+                           min_depth=min_depth, cancel=self.check_cancel)
+        self.check_cancel()
+        return leaves
 
     def _light_rig(self):
         """The light grids, once built (waited for; cancel polled meanwhile by the calling
@@ -395,26 +487,11 @@ class _Renderer:
         job.result()                   # the build's exception, if it raised
         return self.rig
 
-    def _march(self, leaves):
-        """Every batch of rays through the cells (leaves); the result."""
+    def _plan(self, leaves, parts):
+        """The batches of tiles the rays go in (cut into at least `parts` runs of equal
+        estimated work) and the per-leaf tables the batches read."""
         cam, st = self.camera, self.st
-        offsets = _subpixel(st.spp)
         W, H = cam.width, cam.height
-        npx = W * H
-        one = st.spp == 1
-        if one:
-            # one ray per pixel: each pixel is written once, straight into the float32 outputs
-            # (pixels no batch renders see the background: alpha 0, T 1, depth 1e10)
-            rgba = np.empty((npx, 4), dtype=np.float32)
-            rgba[:, :3] = 0.0 if st.film_transparent else st.background
-            rgba[:, 3] = 0.0
-            T_out = np.ones(npx, dtype=np.float32)
-            depth_out = np.full(npx, 1e10, dtype=np.float32)
-        else:
-            rgb_acc = np.zeros((npx, 3))
-            T_acc = np.zeros(npx)
-            depth_acc = np.full(npx, np.inf)
-            processed = np.zeros(npx, dtype=bool)
         leaf = st.leaf
         ntx = (W + leaf - 1) // leaf
         nty = (H + leaf - 1) // leaf
@@ -438,8 +515,7 @@ class _Renderer:
         else:
             leaf_work = np.zeros(0)
         tiles, batch_of, cuts = _batches(ntx * nty, ltile, leaf_work, per_tile,
-                                         max(1, RAYS_PER_BATCH // per_tile),
-                                         self.threads if self.threads > 1 else 1, tile_empty)
+                                         max(1, RAYS_PER_BATCH // per_tile), parts, tile_empty)
         nb = len(cuts) - 1
         # each leaf's tile as a position in its batch's tile list (a batch's rays are its
         # tiles' rays, tile by tile)
@@ -448,88 +524,77 @@ class _Renderer:
         self.tile_of_leaf = slot[ltile]
         leaf_batch = batch_of[np.searchsorted(tiles, ltile)] if nl else ltile
         order = np.argsort(leaf_batch, kind="stable")
-        bstart = np.searchsorted(leaf_batch[order], np.arange(nb))
-        bend = np.searchsorted(leaf_batch[order], np.arange(nb), side="right")
         pair_order = np.argsort(leaves.pair_cell, kind="stable")
-        pstart = np.searchsorted(leaves.pair_cell[pair_order], np.arange(nl + 1))
         self.trip_order = np.argsort(leaves.trip_pair, kind="stable")
         self.tstart = np.searchsorted(leaves.trip_pair[self.trip_order],
                                       np.arange(len(leaves.pair_cell) + 1))
-        def batch(bi):
-            """Render batch bi; returns (pix, rgb, T, depth, stats) or None."""
-            self._local.stats = {k: 0 for k in BATCH_COUNTERS}
-            try:
-                self.check_cancel()
-                b_tiles = tiles[cuts[bi]:cuts[bi + 1]]
-                bleaves = np.sort(order[bstart[bi]:bend[bi]])
-                if len(bleaves) == 0 and not tile_empty:
-                    return None
-                film, pix = self._render_batch(b_tiles, bleaves, ntx, offsets, pair_order, pstart)
-                return pix, film.rgb, film.T, film.depth, self._local.stats
-            finally:
-                self._local.stats = None
+        self.nb = nb
+        self._bplan = dict(
+            tiles=tiles, cuts=cuts, order=order, ntx=ntx, tile_empty=tile_empty,
+            offsets=_subpixel(st.spp), pair_order=pair_order,
+            pstart=np.searchsorted(leaves.pair_cell[pair_order], np.arange(nl + 1)),
+            bstart=np.searchsorted(leaf_batch[order], np.arange(nb)),
+            bend=np.searchsorted(leaf_batch[order], np.arange(nb), side="right"))
 
-        def gather(res):
-            if res is None:
-                return
-            pix, rgb_b, T_b, d_b, bstats = res
-            if one:
-                # a batch's pixels are distinct and no other batch has them
-                rgba[pix, :3] = rgb_b
-                rgba[pix, 3] = 1.0 - T_b
-                T_out[pix] = T_b
-                depth_out[pix] = np.where(np.isfinite(d_b), d_b, 1e10)
-            else:
-                processed[pix] = True
-                np.add.at(rgb_acc, pix, rgb_b)
-                np.add.at(T_acc, pix, T_b)
-                np.minimum.at(depth_acc, pix, d_b)
-            for k, v in bstats.items():
-                self._stats[k] += v
+    def _batch(self, bi):
+        """Render batch bi; returns (pix, rgb, T, depth, stats) or None (nothing in it)."""
+        p = self._bplan
+        self._local.stats = {k: 0 for k in BATCH_COUNTERS}
+        try:
+            self.check_cancel()
+            b_tiles = p["tiles"][p["cuts"][bi]:p["cuts"][bi + 1]]
+            bleaves = np.sort(p["order"][p["bstart"][bi]:p["bend"][bi]])
+            if len(bleaves) == 0 and not p["tile_empty"]:
+                return None
+            film, pix = self._render_batch(b_tiles, bleaves, p["ntx"], p["offsets"],
+                                           p["pair_order"], p["pstart"])
+            return pix, film.rgb, film.T, film.depth, self._local.stats
+        finally:
+            self._local.stats = None
 
+    def _run_batches(self, out):
+        nb = self.nb
         done = 0
         if self.threads <= 1 or nb == 1:
             for bi in range(nb):
-                gather(batch(bi))
+                out.gather(self._batch(bi), self._stats)
                 done += 1
                 if self.progress is not None:
                     self.progress(done / nb)
-        else:
-            # numpy releases the GIL in its loops: batches run side by side in threads; the
-            # calling thread polls cancel() and reports progress
-            with ThreadPoolExecutor(self.threads) as pool:
-                pending = {pool.submit(batch, bi) for bi in range(nb)}
-                try:
-                    while pending:
-                        fin, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
-                        self.check_cancel()
-                        for f in fin:
-                            gather(f.result())
-                            done += 1
-                        if fin and self.progress is not None:
-                            self.progress(done / nb)
-                except BaseException:
-                    self._stop.set()
-                    for f in pending:
-                        f.cancel()
-                    raise
-        if not one:
-            T_acc[~processed] = st.spp        # tiles with nothing in them
-            if not st.film_transparent:
-                rgb_acc[~processed] = st.spp * st.background
-            rgb = rgb_acc / st.spp
-            T = T_acc / st.spp
-            rgba = np.concatenate([rgb, (1.0 - T)[:, None]], axis=1).astype(np.float32)
-            T_out = T.astype(np.float32)
-            depth_out = np.where(np.isfinite(depth_acc), depth_acc, 1e10).astype(np.float32)
-        if self._rig_job is not None:
+            return
+        # numpy releases the GIL in its loops: batches run side by side in threads; the
+        # calling thread polls cancel() and reports progress
+        with ThreadPoolExecutor(self.threads) as pool:
+            pending = {pool.submit(self._batch, bi) for bi in range(nb)}
+            try:
+                while pending:
+                    fin, pending = wait(pending, timeout=0.1, return_when=FIRST_COMPLETED)
+                    self.check_cancel()
+                    for f in fin:
+                        out.gather(f.result(), self._stats)
+                        done += 1
+                    if fin and self.progress is not None:
+                        self.progress(done / nb)
+            except BaseException:
+                self._stop.set()
+                for f in pending:
+                    f.cancel()
+                raise
+
+    def finish(self, out, stats=None, mode="threads"):
+        """The result from the gathered batches; stats: the render's other counters when they
+        were counted elsewhere (worker processes), else this renderer's."""
+        if stats is not None:
+            self._stats.update(stats)
+        elif self._rig_job is not None:
             self._stats.update(self._light_rig().stats)
         self._stats["seconds"] = time.perf_counter() - self.t_start
         self._stats["threads"] = self.threads
+        self._stats["parallel"] = mode
         if self.progress is not None:
             self.progress(1.0)
-        return RenderResult(rgba.reshape(H, W, 4), depth_out.reshape(H, W), T_out.reshape(H, W),
-                            self._stats)
+        rgba, depth, T = out.images()
+        return RenderResult(rgba, depth, T, self._stats)
 
     def _render_batch(self, b_tiles, bleaves, ntx, offsets, pair_order, pstart):
         """The rays of one batch of tiles through surfaces, volumes, atmosphere, background."""
@@ -1178,4 +1243,11 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
     occluder_depth: optional (H, W) camera depths of opaque geometry rendered elsewhere (e.g. the
     Blender scene): each ray ends there, so only what lies in front of it is in the result."""
     with single_threaded_blas(), reuse_freed_memory():
-        return _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth).run()
+        r = _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth)
+        if parallel.wanted(r.st.parallel, r.threads, r.camera.width * r.camera.height * r.st.spp):
+            out = _Output(r.st, r.camera)
+            args = (scene, base_dir, width, height, occluder_depth)
+            stats = parallel.render(r, args, lambda res: out.gather(res, r._stats))
+            if stats is not None:
+                return r.finish(out, stats, mode="processes")
+        return r.run()

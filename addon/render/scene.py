@@ -843,7 +843,7 @@ def _atmosphere(c, v, path="atmosphere"):
 def _render(c, v, path="render"):
     v = {} if v is None else v
     if c.obj(v, path, {"samples_per_pixel", "transmittance_epsilon", "tolerance", "max_step", "jitter",
-                       "seed", "leaf_tile", "threads", "multiple_scattering"}) is None:
+                       "seed", "leaf_tile", "threads", "parallel", "multiple_scattering"}) is None:
         return _BAD
     g = lambda k, d: c.get(v, k, d)  # noqa: E731
     p = lambda k: _join(path, k)  # noqa: E731
@@ -857,6 +857,7 @@ def _render(c, v, path="render"):
         "seed": c.num(g("seed", 0), p("seed"), 0, integer=True, absurd=MAX_SEED),
         "leaf_tile": _BAD,
         "threads": c.num(g("threads", 0), p("threads"), 0, integer=True, absurd=65536),
+        "parallel": c.choice(g("parallel", "auto"), p("parallel"), ("auto", "threads", "processes")),
     }
     ms = g("multiple_scattering", None)
     out["multiple_scattering"] = None

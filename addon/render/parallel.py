@@ -1,0 +1,308 @@
+"""Renders split across worker processes (``render.parallel``: "processes", or "auto" on large
+renders outside Blender).
+
+Why processes: numpy releases the GIL inside each call, but the render's calls are short (tens
+of microseconds on a batch's samples) and two threads spend much of their time handing the GIL
+to each other.  Measured here (2 cores, 320x180, tolerance 0.1): two threads ran the target
+cumulus 1.14x, the wispy shell 1.18x and the demo 1.27x faster than one; two worker processes
+each rendering half the batches 1.2-1.3x faster than the two threads.
+
+The workers are subprocesses of the same interpreter (``sys.executable -c ...``, not
+multiprocessing's spawn, which re-imports the caller's __main__), started once per process and
+kept for its later renders (the first pays their start, ~0.3-0.5 s).  Each builds its own cells
+and light grids (the same as the others': the work is duplicated, the wall time is not) and
+renders every n-th batch of the n-way plan that n threads would run, so the image is the one the
+threads make, bit for bit.  Messages are length-prefixed pickles over the worker's stdin and
+stdout (inside the worker, stdout is re-pointed at stderr so nothing else writes to the
+channel); a cancelled job is named in a shared one-page file mapping the workers poll.  A worker
+that dies (killed, out of memory) fails the render with a message naming it, and the next render
+starts a fresh set.
+
+Inside Blender (``bpy`` imported) renders stay in threads: starting interpreters from within
+the host application is left to a later, tested integration.
+"""
+
+import atexit
+import mmap
+import os
+import pickle
+import queue
+import struct
+import subprocess
+import sys
+import tempfile
+import threading
+import traceback
+
+from .errors import RenderCancelled
+
+MODES = ("auto", "threads", "processes")
+AUTO_MIN_SAMPLES = 2_000_000     # "auto" starts workers from this many rays (~1920x1080)
+WARM_MIN_SAMPLES = 16_384        # ... and uses running ones from this many
+START_TIMEOUT = 120.0            # seconds for a worker to import the renderer
+
+_HDR = struct.Struct("<Q")
+_FLAG = struct.Struct("<q")
+_BOOT = ("import sys; sys.path[:0] = {paths!r}; import importlib; "
+         "importlib.import_module({mod!r})._serve({flag!r})")
+
+#: set in the environment a worker starts with, every job it gets fails with this message
+#: (how the tests reach the path a worker's error takes)
+FAIL_ENV = "FCLOUDS_TEST_WORKER_FAILURE"
+
+_pool = None
+_pool_lock = threading.Lock()     # one process-parallel render at a time (others use threads)
+
+
+def _send(f, obj):
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    f.write(_HDR.pack(len(data)))
+    f.write(data)
+    f.flush()
+
+
+def _recv(f):
+    head = f.read(_HDR.size)
+    if len(head) < _HDR.size:
+        raise EOFError
+    n = _HDR.unpack(head)[0]
+    data = f.read(n)
+    if len(data) < n:
+        raise EOFError
+    return pickle.loads(data)
+
+
+def wanted(setting, threads, samples):
+    """Whether a render of `samples` rays with this parallel setting and thread count runs in
+    worker processes."""
+    if setting == "threads" or threads < 2 or "bpy" in sys.modules or not sys.executable:
+        return False
+    if setting == "processes":
+        return True
+    p = _pool
+    warm = p is not None and p.n == threads and not p.broken
+    return samples >= (WARM_MIN_SAMPLES if warm else AUTO_MIN_SAMPLES)
+
+
+def render(renderer, args, on_batch):
+    """Run the render of `renderer` (a renderer._Renderer, not run; args: what each worker
+    builds its own from) in worker processes: on_batch(result) for each batch as it arrives;
+    returns the render's other counters.  None when the workers are busy with another render
+    (the caller renders in threads)."""
+    global _pool
+    if not _pool_lock.acquire(blocking=False):
+        return None
+    try:
+        n = renderer.threads
+        if _pool is None or _pool.n != n or _pool.broken:
+            if _pool is not None:
+                _pool.close()
+            _pool = None
+            _pool = _Pool(n)
+        return _pool.run(args, renderer.progress, renderer.cancel, on_batch)
+    finally:
+        _pool_lock.release()
+
+
+def shutdown():
+    """Stop the worker processes (they also exit when this process does)."""
+    global _pool
+    with _pool_lock:
+        if _pool is not None:
+            _pool.close()
+            _pool = None
+
+
+atexit.register(shutdown)
+
+
+class _Pool:
+    def __init__(self, n):
+        self.n = n
+        self.broken = False
+        self.job = 0
+        self.msgs = queue.Queue()
+        fd, self.flag_path = tempfile.mkstemp(prefix="fclouds_cancel_")
+        try:
+            os.write(fd, bytes(mmap.PAGESIZE))
+        finally:
+            os.close(fd)
+        with open(self.flag_path, "r+b") as f:
+            self.flag = mmap.mmap(f.fileno(), _FLAG.size)
+        boot = _BOOT.format(paths=[p for p in sys.path if p], mod=__name__, flag=self.flag_path)
+        env = dict(os.environ, OPENBLAS_NUM_THREADS="1", OMP_NUM_THREADS="1",
+                   MKL_NUM_THREADS="1", PYTHONDONTWRITEBYTECODE="1")
+        self.procs, self.errs, self.err_threads = [], [], []
+        try:
+            for k in range(n):
+                p = subprocess.Popen([sys.executable, "-c", boot], stdin=subprocess.PIPE,
+                                     stdout=subprocess.PIPE, stderr=subprocess.PIPE, env=env)
+                self.procs.append(p)
+                self.errs.append(bytearray())
+                threading.Thread(target=self._read, args=(k, p.stdout), daemon=True).start()
+                t = threading.Thread(target=self._read_err, args=(k, p.stderr), daemon=True)
+                t.start()
+                self.err_threads.append(t)
+            ready = set()
+            while len(ready) < n:
+                try:
+                    k, msg = self.msgs.get(timeout=START_TIMEOUT)
+                except queue.Empty:
+                    raise RuntimeError(f"render workers did not start within {START_TIMEOUT:g} s")
+                if msg[0] != "ready":
+                    raise RuntimeError(f"render worker {k} failed to start: {self._tail(k)}")
+                ready.add(k)
+        except BaseException:
+            self.close()
+            raise
+
+    def _read(self, k, f):
+        try:
+            while True:
+                self.msgs.put((k, _recv(f)))
+        except (EOFError, OSError, pickle.UnpicklingError):
+            self.msgs.put((k, ("exit",)))
+
+    def _read_err(self, k, f):
+        """A worker's stderr: passed on to ours, its last 4 kB kept for error messages."""
+        for line in iter(f.readline, b""):
+            buf = self.errs[k]
+            buf += line
+            del buf[:-4096]
+            try:
+                sys.stderr.write(line.decode("utf-8", "replace"))
+            except (OSError, ValueError):
+                pass
+
+    def _tail(self, k):
+        try:
+            code = self.procs[k].wait(2)
+        except subprocess.TimeoutExpired:
+            code = None
+        else:
+            self.err_threads[k].join(2)        # its last words, up to the end of its stderr
+        text = bytes(self.errs[k]).decode("utf-8", "replace").strip()
+        return (f"exit code {code}" if code is not None else "no reply") + \
+            (f"; its last output:\n{text}" if text else "")
+
+    def _cancel(self, jid):
+        _FLAG.pack_into(self.flag, 0, jid)
+
+    def run(self, args, progress, cancel, on_batch):
+        self.job += 1
+        jid = self.job
+        try:
+            for k, p in enumerate(self.procs):
+                _send(p.stdin, (jid, k, self.n, args))
+        except OSError as e:
+            self.broken = True
+            raise RuntimeError(f"render worker {k} is gone ({e}): {self._tail(k)}") from e
+        pending = set(range(self.n))
+        stats, error, cancelled, done = None, None, False, 0
+        try:
+            while pending:
+                if not cancelled and cancel is not None and cancel():
+                    cancelled = True
+                    self._cancel(jid)
+                try:
+                    k, msg = self.msgs.get(timeout=0.1)
+                except queue.Empty:
+                    for k in pending:
+                        if self.procs[k].poll() is not None:
+                            self.broken = True
+                            raise RuntimeError(f"render worker {k} exited: {self._tail(k)}")
+                    continue
+                kind = msg[0]
+                if kind == "exit":
+                    self.procs[k].wait(5)
+                    self.broken = True
+                    raise RuntimeError(f"render worker {k} exited: {self._tail(k)}")
+                if msg[1] != jid:
+                    continue                  # a cancelled render's last words
+                if kind == "batch":
+                    _, _, _, bi, nb, res = msg
+                    if bi is not None:
+                        on_batch(res)
+                        done += 1
+                        if progress is not None and nb:
+                            progress(min(done / nb, 1.0))
+                    continue
+                pending.discard(k)
+                if kind == "done" and k == 0:
+                    stats = msg[3]
+                elif kind == "error" and error is None:
+                    error = msg[3]
+                    self._cancel(jid)          # the others stop too
+        except BaseException:
+            self._cancel(jid)
+            raise
+        if error is not None:
+            exc, text = error
+            if isinstance(exc, BaseException):
+                raise exc
+            raise RuntimeError(f"render worker failed:\n{text}")
+        if cancelled:
+            raise RenderCancelled("render cancelled")
+        return stats
+
+    def close(self):
+        self.broken = True
+        for p in self.procs:
+            try:
+                p.stdin.close()
+            except OSError:
+                pass
+        for p in self.procs:
+            try:
+                p.wait(2)
+            except subprocess.TimeoutExpired:
+                p.kill()
+                p.wait()
+        try:
+            self.flag.close()
+            os.unlink(self.flag_path)
+        except (OSError, ValueError, AttributeError):
+            pass
+
+
+def _serve(flag_path):
+    """A worker's loop: jobs from stdin, messages to the original stdout."""
+    out = os.fdopen(os.dup(1), "wb")
+    os.dup2(2, 1)
+    sys.stdout = sys.stderr
+    inp = sys.stdin.buffer
+    with open(flag_path, "r+b") as f:
+        flag = mmap.mmap(f.fileno(), _FLAG.size)
+    from .allocator import reuse_freed_memory
+    from .blas import single_threaded_blas
+    from .renderer import _Renderer
+    _send(out, ("ready", os.getpid()))
+    while True:
+        try:
+            jid, k, n, args = _recv(inp)
+        except EOFError:
+            return
+        scene, base_dir, width, height, occluder = args
+        scene = dict(scene, render=dict(scene.get("render") or {}, threads=1))
+
+        def cancel(jid=jid):
+            return _FLAG.unpack_from(flag, 0)[0] >= jid
+
+        def emit(bi, nb, res, jid=jid, k=k):
+            _send(out, ("batch", jid, k, bi, nb, res))
+        try:
+            if os.environ.get(FAIL_ENV):
+                raise ValueError(os.environ[FAIL_ENV])
+            with single_threaded_blas(), reuse_freed_memory():
+                r = _Renderer(scene, base_dir, None, cancel, width, height, occluder)
+                stats = r.run_shard(k, n, emit)
+            _send(out, ("done", jid, k, stats))
+        except RenderCancelled:
+            _send(out, ("cancelled", jid, k, None))
+        except BaseException as e:          # noqa: BLE001 - reported to the caller
+            text = traceback.format_exc()
+            try:
+                pickle.loads(pickle.dumps(e))
+            except Exception:               # noqa: BLE001 - an exception pickle cannot carry
+                e = None
+            _send(out, ("error", jid, k, (e, text)))

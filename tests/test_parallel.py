@@ -1,0 +1,114 @@
+"""Renders in worker processes (render.parallel = "processes"): the image the threads make, bit
+for bit; cancelling, a worker's error and a worker's death reach the caller, and the next render
+works."""
+
+import os
+import signal
+import sys
+
+import numpy as np
+import pytest
+
+from fclouds import RenderCancelled, SceneError, parallel, render_scene
+from fclouds import scene as sc
+
+from reference import look_at
+
+
+@pytest.fixture(autouse=True)
+def fresh_workers():
+    parallel.shutdown()
+    yield
+    parallel.shutdown()
+
+
+def cloud_scene(mode, spp=1, width=64, height=48, threads=2):
+    """A sun-lit, soft-edged, bulging cloud: every stage of the march (light grids, soft edge
+    quadrature, refinement) runs."""
+    perts = [{"center": [0.8, 0.2, 0.6], "radii": [0.7, 0.7, 0.7], "amplitude": -1.5},
+             {"center": [-0.9, -0.1, 0.4], "radii": [0.6, 0.6, 0.6], "amplitude": -1.2}]
+    obj = {"name": "c", "matrix_world": np.eye(4).tolist(),
+           "primitive": {"type": "ellipsoid", "radii": [2.0, 1.5, 1.0]},
+           "perturbations": perts,
+           "material": {"type": "volume", "density": 4.0, "albedo": [0.9, 0.9, 0.9],
+                        "edge": 0.25}}
+    cam = {"type": "perspective", "fov_y_deg": 40.0,
+           "matrix_world": look_at((0.5, -8, 1.5), (0, 0, 0)),
+           "width": width, "height": height, "near": 0.01, "far": 100.0}
+    data = {"format": "functional-clouds", "version": 1, "camera": cam, "objects": [obj],
+            "lights": [{"type": "sun", "direction": [0.3, 0.2, -1.0], "irradiance": 3.0},
+                       {"type": "ambient", "color": [0.2, 0.2, 0.3]}],
+            "render": {"tolerance": 0.01, "samples_per_pixel": spp, "threads": threads,
+                       "parallel": mode}}
+    return sc.validate(data)
+
+
+@pytest.mark.parametrize("spp", [1, 3])
+def test_worker_processes_make_the_threads_image(spp):
+    a = render_scene(cloud_scene("threads", spp))
+    seen = []
+    b = render_scene(cloud_scene("processes", spp), progress=seen.append)
+    assert a.stats["parallel"] == "threads" and b.stats["parallel"] == "processes"
+    assert a.rgba[..., 3].max() > 0.5                     # something was rendered
+    np.testing.assert_array_equal(a.rgba, b.rgba)
+    np.testing.assert_array_equal(a.depth, b.depth)
+    np.testing.assert_array_equal(a.transmittance, b.transmittance)
+    for k in ("rays", "samples", "leaves", "light_grid_nodes"):
+        assert a.stats[k] == b.stats[k], k
+    assert seen == sorted(seen) and seen[-1] == 1.0
+
+
+def test_cancel_stops_the_workers_and_the_next_render_works():
+    calls = []
+
+    def cancel():
+        calls.append(1)
+        return len(calls) > 1
+
+    with pytest.raises(RenderCancelled):
+        render_scene(cloud_scene("processes", width=160, height=120), cancel=cancel)
+    a = render_scene(cloud_scene("threads"))
+    b = render_scene(cloud_scene("processes"))
+    np.testing.assert_array_equal(a.rgba, b.rgba)
+
+
+def test_an_error_in_a_worker_reaches_the_caller(monkeypatch):
+    monkeypatch.setenv(parallel.FAIL_ENV, "the texture went away")
+    with pytest.raises(ValueError, match="the texture went away"):
+        render_scene(cloud_scene("processes"))
+    monkeypatch.delenv(parallel.FAIL_ENV)
+    parallel.shutdown()                 # workers started without it
+    assert render_scene(cloud_scene("processes")).stats["parallel"] == "processes"
+
+
+@pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SIGKILL")
+def test_a_worker_that_dies_fails_the_render_with_its_name_and_the_next_starts_fresh():
+    render_scene(cloud_scene("processes"))
+    victim = parallel._pool.procs[1]
+    os.kill(victim.pid, signal.SIGKILL)
+    victim.wait(10)
+    with pytest.raises(RuntimeError, match="render worker 1"):
+        render_scene(cloud_scene("processes"))
+    a = render_scene(cloud_scene("threads"))
+    b = render_scene(cloud_scene("processes"))
+    np.testing.assert_array_equal(a.rgba, b.rgba)
+
+
+def test_when_renders_run_in_processes(monkeypatch):
+    big, small = parallel.AUTO_MIN_SAMPLES, parallel.WARM_MIN_SAMPLES
+    assert not parallel.wanted("threads", 4, big)
+    assert not parallel.wanted("processes", 1, big)      # one worker: nothing to split
+    assert parallel.wanted("processes", 2, 1)
+    assert not parallel.wanted("auto", 2, big - 1)       # not worth starting workers for
+    assert parallel.wanted("auto", 2, big)
+    render_scene(cloud_scene("processes"))               # now they run: used from `small` rays
+    assert parallel.wanted("auto", 2, small) and not parallel.wanted("auto", 2, small - 1)
+    assert not parallel.wanted("auto", 3, small)          # other count: not started for this
+    monkeypatch.setitem(sys.modules, "bpy", object())     # inside Blender: threads
+    assert not parallel.wanted("processes", 2, big)
+    assert render_scene(cloud_scene("processes")).stats["parallel"] == "threads"
+
+
+def test_parallel_setting_is_validated():
+    with pytest.raises(SceneError, match="render.parallel"):
+        cloud_scene("fast")
