@@ -95,17 +95,19 @@ def test_a_worker_that_dies_fails_the_render_with_its_name_and_the_next_starts_f
 
 
 def test_when_renders_run_in_processes(monkeypatch):
-    big, small = parallel.AUTO_MIN_SAMPLES, parallel.WARM_MIN_SAMPLES
-    assert not parallel.wanted("threads", 4, big)
-    assert not parallel.wanted("processes", 1, big)      # one worker: nothing to split
+    lo, hi = parallel.AUTO_MIN_SAMPLES, parallel.AUTO_MAX_SAMPLES
+    assert not parallel.wanted("threads", 4, lo)
+    assert not parallel.wanted("processes", 1, lo)       # one worker: nothing to split
     assert parallel.wanted("processes", 2, 1)
-    assert not parallel.wanted("auto", 2, big - 1)       # not worth starting workers for
-    assert parallel.wanted("auto", 2, big)
-    render_scene(cloud_scene("processes"))               # now they run: used from `small` rays
-    assert parallel.wanted("auto", 2, small) and not parallel.wanted("auto", 2, small - 1)
-    assert not parallel.wanted("auto", 3, small)          # other count: not started for this
+    assert not parallel.wanted("auto", 2, lo)            # auto does not start workers
+    assert render_scene(cloud_scene("auto")).stats["parallel"] == "threads"
+    render_scene(cloud_scene("processes"))               # now they run: auto uses them
+    assert parallel.wanted("auto", 2, lo) and parallel.wanted("auto", 2, hi)
+    assert not parallel.wanted("auto", 2, lo - 1) and not parallel.wanted("auto", 2, hi + 1)
+    assert not parallel.wanted("auto", 3, lo)            # another count: not started for it
+    assert render_scene(cloud_scene("auto", width=160, height=120)).stats["parallel"] == "processes"
     monkeypatch.setitem(sys.modules, "bpy", object())     # inside Blender: threads
-    assert not parallel.wanted("processes", 2, big)
+    assert not parallel.wanted("processes", 2, lo)
     assert render_scene(cloud_scene("processes")).stats["parallel"] == "threads"
 
 

@@ -1,5 +1,5 @@
-"""Renders split across worker processes (``render.parallel``: "processes", or "auto" on large
-renders outside Blender).
+"""Renders split across worker processes (``render.parallel``: "processes", or "auto" once they
+run, outside Blender).
 
 Why processes: numpy releases the GIL inside each call, but the render's calls are short (tens
 of microseconds on a batch's samples) and two threads spend much of their time handing the GIL
@@ -37,8 +37,11 @@ import traceback
 from .errors import RenderCancelled
 
 MODES = ("auto", "threads", "processes")
-AUTO_MIN_SAMPLES = 2_000_000     # "auto" starts workers from this many rays (~1920x1080)
-WARM_MIN_SAMPLES = 16_384        # ... and uses running ones from this many
+# "auto" never starts workers (their start, ~0.3-0.5 s, is more than they save on one render of
+# the sizes measured); it uses running ones for renders of this many rays
+AUTO_MIN_SAMPLES = 16_384        # below, the messages cost more than the threads lose
+AUTO_MAX_SAMPLES = 2_000_000     # above, each worker's own subdivision costs more (3840x2160:
+                                 # 0.74 s a worker; threads 16.8 s, processes 18.9 s)
 START_TIMEOUT = 120.0            # seconds for a worker to import the renderer
 
 _HDR = struct.Struct("<Q")
@@ -81,7 +84,7 @@ def wanted(setting, threads, samples):
         return True
     p = _pool
     warm = p is not None and p.n == threads and not p.broken
-    return samples >= (WARM_MIN_SAMPLES if warm else AUTO_MIN_SAMPLES)
+    return warm and AUTO_MIN_SAMPLES <= samples <= AUTO_MAX_SAMPLES
 
 
 def render(renderer, args, on_batch):
