@@ -205,6 +205,18 @@ def mem_child(w, h, mode="processes"):
     return json.loads(out.stdout.strip().splitlines()[-1])
 
 
+def _revision():
+    """(short commit, whether addon/ or examples/ differ from it), or (None, False)."""
+    try:
+        rev = subprocess.run(["git", "-C", str(HERE.parent), "rev-parse", "--short", "HEAD"],
+                             capture_output=True, text=True).stdout.strip()
+        dirty = subprocess.run(["git", "-C", str(HERE.parent), "status", "--porcelain", "addon", "examples"],
+                               capture_output=True, text=True).stdout.strip()
+        return rev or None, bool(dirty)
+    except OSError:
+        return None, False
+
+
 def _suffix(quick, tag):
     return ("_quick" if quick else "") + (f"_{tag}" if tag else "")
 
@@ -387,6 +399,7 @@ def main(argv=None):
         log(f"   {scal['memory_threads']}")
     data["scaling"] = scal
     data["wall"] = time.perf_counter() - t_all
+    data["rev"] = _revision()            # the renderer that made these figures
     suffix = _suffix(a.quick, a.tag)
     (CACHE / f"results{suffix}.json").write_text(json.dumps(data, indent=1, default=str))
     write_report(data, a, cfg, suffix)
@@ -472,19 +485,14 @@ def write_report(data, a, cfg, suffix):
     L.append(f"Command: `{cmd}` — {data['wall'] / 60:.1f} min wall.  ")
     L.append(f"Machine: nproc = {os.cpu_count()}, {platform.processor() or platform.machine()}, "
              f"Python {platform.python_version()}, numpy {numpy.__version__}.  ")
-    try:
-        rev = subprocess.run(["git", "-C", str(HERE.parent), "rev-parse", "--short", "HEAD"],
-                             capture_output=True, text=True).stdout.strip()
-        dirty = subprocess.run(["git", "-C", str(HERE.parent), "status", "--porcelain", "addon", "examples"],
-                               capture_output=True, text=True).stdout.strip()
-        L.append(f"Renderer: commit {rev}{' + uncommitted changes in addon/ or examples/' if dirty else ''}.\n")
-    except Exception:
-        L.append("")
+    rev, dirty = data.get("rev") or _revision()
+    L.append(f"Renderer: commit {rev}{' + uncommitted changes in addon/ or examples/' if dirty else ''}.\n"
+             if rev else "")
     L.append("**Error** = RMSE over all pixels and the four channels of the linear premultiplied RGBA image, "
              "divided by the mean of the reference's RGB (the quantity `render.tolerance` is meant to bound, "
              "docs/scene-format.md). **Time** = wall time of `render_scene` (everything: compile, light grids, "
              f"subdivision, march), median of {cfg['runs']} runs (1 run when the first exceeds {cfg['slow']:g} s); "
-             f"the renderer's runs with `render.parallel` = {cfg.get('parallel', 'auto')} "
+             f"the renderer's runs with `render.parallel` = {data['cfg'].get('parallel', 'auto')} "
              f"({os.cpu_count()} workers), the naive baseline in one thread.\n")
     L.append(f"**Reference** = our renderer at tolerance {cfg['ref_tol']:g}, max_step {cfg['ref_max_step']}, "
              f"at {W}x{H}, cached in bench/cache/ by scene and renderer-source hash. It is checked on a "
