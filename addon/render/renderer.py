@@ -466,6 +466,7 @@ class _Renderer:
         return stats
 
     def _subdivide(self):
+        """The leaf cells (subdivision.py), cancel() polled before, during and after."""
         st = self.st
         self.check_cancel()
         # the marched Z-scan steps through its cells: splitting them finer than a few steps
