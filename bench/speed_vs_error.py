@@ -567,7 +567,7 @@ def write_report(data, a, cfg, suffix):
         L.append("")
     if data.get("modes"):
         L.append("## Threads against worker processes (`render.parallel`)\n")
-        L.append(f"The same images (bit for bit); {os.cpu_count()} threads or worker processes, median of "
+        L.append(f"The same images (to float round-off); {os.cpu_count()} threads or worker processes, median of "
                  f"{cfg['runs']} runs, workers already started. Inside Blender renders run in threads.\n")
         L.append("| scene | resolution | tolerance | threads s | processes s | threads / processes |")
         L.append("|---|---|---|---|---|---|")

@@ -1,6 +1,6 @@
-"""Renders in worker processes (render.parallel = "processes"): the image the threads make, bit
-for bit; cancelling, a worker's error and a worker's death reach the caller, and the next render
-works."""
+"""Renders in worker processes (render.parallel = "processes"): the image the threads make (to
+float round-off: each worker subdivides and batches its own rows of tiles); cancelling, a
+worker's error and a worker's death reach the caller, and the next render works."""
 
 import os
 import signal
@@ -50,10 +50,9 @@ def test_worker_processes_make_the_threads_image(spp):
     b = render_scene(cloud_scene("processes", spp), progress=seen.append)
     assert a.stats["parallel"] == "threads" and b.stats["parallel"] == "processes"
     assert a.rgba[..., 3].max() > 0.5                     # something was rendered
-    np.testing.assert_array_equal(a.rgba, b.rgba)
-    np.testing.assert_array_equal(a.depth, b.depth)
-    np.testing.assert_array_equal(a.transmittance, b.transmittance)
-    for k in ("rays", "samples", "leaves", "light_grid_nodes"):
+    for name in ("rgba", "depth", "transmittance"):
+        assert np.abs(getattr(a, name) - getattr(b, name)).max() <= 1e-6, name
+    for k in ("rays", "leaves", "light_grid_nodes"):      # the workers' shares add up
         assert a.stats[k] == b.stats[k], k
     assert seen == sorted(seen) and seen[-1] == 1.0
 
@@ -69,7 +68,7 @@ def test_cancel_stops_the_workers_and_the_next_render_works():
         render_scene(cloud_scene("processes", width=160, height=120), cancel=cancel)
     a = render_scene(cloud_scene("threads"))
     b = render_scene(cloud_scene("processes"))
-    np.testing.assert_array_equal(a.rgba, b.rgba)
+    assert np.abs(a.rgba - b.rgba).max() <= 1e-6
 
 
 def test_an_error_in_a_worker_reaches_the_caller(monkeypatch):
@@ -91,24 +90,45 @@ def test_a_worker_that_dies_fails_the_render_with_its_name_and_the_next_starts_f
         render_scene(cloud_scene("processes"))
     a = render_scene(cloud_scene("threads"))
     b = render_scene(cloud_scene("processes"))
-    np.testing.assert_array_equal(a.rgba, b.rgba)
+    assert np.abs(a.rgba - b.rgba).max() <= 1e-6
 
 
 def test_when_renders_run_in_processes(monkeypatch):
-    lo, hi = parallel.AUTO_MIN_SAMPLES, parallel.AUTO_MAX_SAMPLES
-    assert not parallel.wanted("threads", 4, lo)
-    assert not parallel.wanted("processes", 1, lo)       # one worker: nothing to split
+    start, lo = parallel.AUTO_START, parallel.AUTO_MIN
+    assert not parallel.wanted("threads", 4, start)
+    assert not parallel.wanted("processes", 1, start)    # one worker: nothing to split
     assert parallel.wanted("processes", 2, 1)
-    assert not parallel.wanted("auto", 2, lo)            # auto does not start workers
+    assert not parallel.wanted("auto", 2, start - 1)     # not worth starting workers for
+    assert parallel.wanted("auto", 2, start)
     assert render_scene(cloud_scene("auto")).stats["parallel"] == "threads"
     render_scene(cloud_scene("processes"))               # now they run: auto uses them
-    assert parallel.wanted("auto", 2, lo) and parallel.wanted("auto", 2, hi)
-    assert not parallel.wanted("auto", 2, lo - 1) and not parallel.wanted("auto", 2, hi + 1)
+    assert parallel.wanted("auto", 2, lo) and not parallel.wanted("auto", 2, lo - 1)
     assert not parallel.wanted("auto", 3, lo)            # another count: not started for it
     assert render_scene(cloud_scene("auto", width=160, height=120)).stats["parallel"] == "processes"
     monkeypatch.setitem(sys.modules, "bpy", object())     # inside Blender: threads
-    assert not parallel.wanted("processes", 2, lo)
+    assert not parallel.wanted("processes", 2, start)
     assert render_scene(cloud_scene("processes")).stats["parallel"] == "threads"
+
+
+def test_rows_shared_between_workers_are_all_the_cells():
+    """Each worker subdivides only its rows of tiles: together their cells are the whole
+    render's, cell for cell (subdivision.py's share)."""
+    from fclouds.camera import Camera
+    from fclouds.objects import compile_scene
+    from fclouds.subdivision import subdivide
+    scene = cloud_scene("threads", width=200, height=150)
+    cam, cs = Camera(scene["camera"]), compile_scene(scene)
+
+    def cells(L):
+        return sorted(zip(L.x0.tolist(), L.y0.tolist(), L.t0.tolist(), L.t1.tolist()))
+    whole = subdivide(cam, cs, leaf=16)
+    for n in (2, 3):
+        shares = [subdivide(cam, cs, leaf=16, share=(k, n)) for k in range(n)]
+        for k, L in enumerate(shares):
+            assert np.all((L.y0 // 16) % n == k)
+        assert sorted(sum((cells(L) for L in shares), [])) == cells(whole)
+        assert sum(len(L.pair_cell) for L in shares) == len(whole.pair_cell)
+        assert sum(len(L.trip_pert) for L in shares) == len(whole.trip_pert)
 
 
 def test_parallel_setting_is_validated():

@@ -463,6 +463,26 @@ def test_image_does_not_depend_on_threads_or_batches(monkeypatch, extra):
             assert np.abs(getattr(res, name) - getattr(ref, name)).max() <= 1e-6, name
 
 
+def test_demo_image_does_not_depend_on_the_thread_count():
+    """The textured demo cumulus (18 bulges) in 1, 2 and 3 threads: its batches differ, so do
+    which of their rays take half passes (when enough of a batch's rays end early) and which
+    bulges a batch holds; neither may change a ray's result (they moved a few pixels by up to
+    3e-3 before: the refinement's error estimate at a ray's last step, and a bulge live only
+    in another tile of the batch widening a ray's hull).  Truth: the one-thread image."""
+    import os
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    base = os.path.join(root, "examples")
+    data = sc.load(os.path.join(base, "cumulus.json"))
+    data["camera"]["width"], data["camera"]["height"] = 320, 180
+    images = []
+    for threads in (1, 2, 3):
+        data["render"].update(tolerance=0.05, threads=threads, parallel="threads")
+        images.append(render_scene(sc.validate(data, base_dir=base), base_dir=base).rgba)
+    assert images[0][..., 3].max() > 0.5
+    for img in images[1:]:
+        assert np.abs(img - images[0]).max() <= 1e-6
+
+
 def test_batches_hold_every_busy_tile_once_with_equal_work():
     """The batch split (renderer._batches): each tile with cells in exactly one batch, batches
     of consecutive tiles, at most the cap of tiles each, at least as many batches as parts, and

@@ -1,22 +1,22 @@
-"""Renders split across worker processes (``render.parallel``: "processes", or "auto" once they
-run, outside Blender).
+"""Renders split across worker processes (``render.parallel``: "processes"; "auto" for large
+renders or once workers run; outside Blender).
 
 Why processes: numpy releases the GIL inside each call, but the render's calls are short (tens
 of microseconds on a batch's samples) and two threads spend much of their time handing the GIL
 to each other.  Measured here (2 cores, 320x180, tolerance 0.1): two threads ran the target
-cumulus 1.14x, the wispy shell 1.18x and the demo 1.27x faster than one; two worker processes
-each rendering half the batches 1.2-1.3x faster than the two threads.
+cumulus 1.14x, the wispy shell 1.18x and the demo 1.27x faster than one.
 
 The workers are subprocesses of the same interpreter (``sys.executable -c ...``, not
 multiprocessing's spawn, which re-imports the caller's __main__), started once per process and
-kept for its later renders (the first pays their start, ~0.3-0.5 s).  Each builds its own cells
-and light grids (the same as the others': the work is duplicated, the wall time is not) and
-renders every n-th batch of the n-way plan that n threads would run, so the image is the one the
-threads make, bit for bit.  Messages are length-prefixed pickles over the worker's stdin and
-stdout (inside the worker, stdout is re-pointed at stderr so nothing else writes to the
-channel); a cancelled job is named in a shared one-page file mapping the workers poll.  A worker
-that dies (killed, out of memory) fails the render with a message naming it, and the next render
-starts a fresh set.
+kept for its later renders (the first pays their start, ~0.3-0.5 s).  Worker k of n renders the
+rows of tiles r with r % n == k: it builds the light grids (each worker all of them: duplicated
+work, not wall time) and subdivides only its rows, whose cells are exactly the whole render's
+there (renderer.run_shard, subdivision.py's share), so the image is the threads' to float
+round-off (it does not depend on how rays are batched: tests/test_render.py).  Messages are
+length-prefixed pickles over the worker's stdin and stdout (inside the worker, stdout is
+re-pointed at stderr so nothing else writes to the channel); a cancelled job is named in a
+shared one-page file mapping the workers poll.  A worker that dies (killed, out of memory) fails
+the render with a message naming it, and the next render starts a fresh set.
 
 Inside Blender (``bpy`` imported) renders stay in threads: starting interpreters from within
 the host application is left to a later, tested integration.
@@ -37,12 +37,14 @@ import traceback
 from .errors import RenderCancelled
 
 MODES = ("auto", "threads", "processes")
-# "auto" never starts workers (their start, ~0.3-0.5 s, is more than they save on one render of
-# the sizes measured); it uses running ones for renders of this many rays
-AUTO_MIN_SAMPLES = 16_384        # below, the messages cost more than the threads lose
-AUTO_MAX_SAMPLES = 2_000_000     # above, each worker's own subdivision costs more (3840x2160:
-                                 # 0.74 s a worker; threads 16.8 s, processes 18.9 s)
+# "auto" starts workers for renders of AUTO_START rays or more (their start, ~0.3-0.5 s, is
+# paid back within one such render: 3840x2160 demo 15.0 s in threads, 10.3 s in processes) and
+# uses running ones from AUTO_MIN rays (below, the messages cost more than the threads lose)
+AUTO_START = 2_000_000
+AUTO_MIN = 16_384
 START_TIMEOUT = 120.0            # seconds for a worker to import the renderer
+
+CELL_COUNTERS = ("leaves", "cells_visited", "cells_culled", "perturbations_pruned")
 
 _HDR = struct.Struct("<Q")
 _FLAG = struct.Struct("<q")
@@ -84,7 +86,7 @@ def wanted(setting, threads, samples):
         return True
     p = _pool
     warm = p is not None and p.n == threads and not p.broken
-    return warm and AUTO_MIN_SAMPLES <= samples <= AUTO_MAX_SAMPLES
+    return samples >= (AUTO_MIN if warm else AUTO_START)
 
 
 def render(renderer, args, on_batch):
@@ -201,7 +203,7 @@ class _Pool:
             self.broken = True
             raise RuntimeError(f"render worker {k} is gone ({e}): {self._tail(k)}") from e
         pending = set(range(self.n))
-        stats, error, cancelled, done = None, None, False, 0
+        parts, error, cancelled, done = [], None, False, 0
         try:
             while pending:
                 if not cancelled and cancel is not None and cancel():
@@ -231,8 +233,8 @@ class _Pool:
                             progress(min(done / nb, 1.0))
                     continue
                 pending.discard(k)
-                if kind == "done" and k == 0:
-                    stats = msg[3]
+                if kind == "done":
+                    parts.append(msg[3])
                 elif kind == "error" and error is None:
                     error = msg[3]
                     self._cancel(jid)          # the others stop too
@@ -246,6 +248,12 @@ class _Pool:
             raise RuntimeError(f"render worker failed:\n{text}")
         if cancelled:
             raise RenderCancelled("render cancelled")
+        # the light grids' counts are every worker's (each built them all); the cells' are the
+        # sum of the workers' shares when each subdivided its own
+        stats = dict(parts[0])
+        if stats.pop("share_of_cells", False):
+            for key in CELL_COUNTERS:
+                stats[key] = sum(p.get(key, 0) for p in parts)
         return stats
 
     def close(self):

@@ -252,7 +252,7 @@ def _segment_rays(cell, tile_of_leaf, rstart, rcount):
     return ranges(rstart[tl], rstart[tl] + cnt), np.repeat(np.arange(len(cell)), cnt)
 
 
-def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_tile):
+def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_tile, owned=None):
     """The tiles to render and their batches: (tiles (sorted), batch of each, cuts), batch b
     holding tiles[cuts[b]:cuts[b + 1]].
 
@@ -263,7 +263,10 @@ def _batches(ntiles, ltile, leaf_work, rays_per_tile, max_tiles, parts, every_ti
     together: cut at fixed tile counts, the one or two batches holding a small cloud carried
     unequal shares of it (0.166 and 0.26 s of CPU for the dense target at 320x180)."""
     work = np.bincount(ltile, weights=leaf_work, minlength=ntiles)
-    tiles = np.arange(ntiles) if every_tile else np.unique(ltile)
+    if every_tile:
+        tiles = np.arange(ntiles) if owned is None else np.flatnonzero(owned)
+    else:
+        tiles = np.unique(ltile)
     n = len(tiles)
     w = work[tiles] + 4.0 * rays_per_tile
     parts = max(1, min(parts, n))
@@ -443,9 +446,10 @@ class _Renderer:
                 rig_pool.shutdown(wait=True)
 
     def run_shard(self, k, n, emit):
-        """A worker process's share of a render split n ways (parallel.py): cells and light
-        grids (each worker builds its own, one after the other: no thread to contend with), the
-        batches bi = k, k + n, ... of the same n-way plan the threads would run; emit(bi, nb,
+        """A worker process's share of a render split n ways (parallel.py): the rows of tiles
+        r with r % n == k (alternate rows: the shares' work evens out).  The worker builds the
+        light grids (each worker all of them, then its cells: no thread to contend with), the
+        cells of its rows alone (subdivision.py's share) and batches of its tiles; emit(bi, nb,
         result) for each.  Returns the render's counters other than the batches' own."""
         if self._rig_args is not None:
             self._rig_job = Future()
@@ -455,18 +459,20 @@ class _Renderer:
                 self._rig_job.set_exception(e)
                 raise
             self._rig_job.set_result(None)
-        self._plan(self._subdivide(), n)
-        for bi in range(k, self.nb, n):
+        self._plan(self._subdivide(share=(k, n)), 1, share=(k, n))
+        for bi in range(self.nb):
             emit(bi, self.nb, self._batch(bi))
-        if self.nb <= k:
-            emit(None, self.nb, None)
+        if self.nb == 0:
+            emit(None, 0, None)
         stats = {key: v for key, v in self._stats.items() if key not in BATCH_COUNTERS}
+        stats["share_of_cells"] = True           # its counts of cells are its share's
         if self._rig_job is not None:
             stats.update(self.rig.stats)
         return stats
 
-    def _subdivide(self):
-        """The leaf cells (subdivision.py), cancel() polled before, during and after."""
+    def _subdivide(self, share=None):
+        """The leaf cells (subdivision.py; share: a worker's rows of tiles), cancel() polled
+        before, during and after."""
         st = self.st
         self.check_cancel()
         # the marched Z-scan steps through its cells: splitting them finer than a few steps
@@ -474,7 +480,7 @@ class _Renderer:
         min_depth = 0.0 if self.exact or not self.volumes else \
             2.0 * min(st.steps[o.index] for o in self.volumes)
         leaves = subdivide(self.camera, self.cscene, leaf=st.leaf, stats=self.stats,
-                           min_depth=min_depth, cancel=self.check_cancel)
+                           min_depth=min_depth, cancel=self.check_cancel, share=share)
         self.check_cancel()
         return leaves
 
@@ -488,7 +494,7 @@ class _Renderer:
         job.result()                   # the build's exception, if it raised
         return self.rig
 
-    def _plan(self, leaves, parts):
+    def _plan(self, leaves, parts, share=None):
         """The batches of tiles the rays go in (cut into at least `parts` runs of equal
         estimated work) and the per-leaf tables the batches read."""
         cam, st = self.camera, self.st
@@ -515,8 +521,12 @@ class _Renderer:
             leaf_work = area * (leaves.t1 - leaves.t0) * (st.spp / h) * (1.0 + live / PERT_COST)
         else:
             leaf_work = np.zeros(0)
+        owned = None
+        if share is not None:
+            owned = np.repeat(np.arange(nty) % share[1] == share[0], ntx)
         tiles, batch_of, cuts = _batches(ntx * nty, ltile, leaf_work, per_tile,
-                                         max(1, RAYS_PER_BATCH // per_tile), parts, tile_empty)
+                                         max(1, RAYS_PER_BATCH // per_tile), parts, tile_empty,
+                                         owned)
         nb = len(cuts) - 1
         # each leaf's tile as a position in its batch's tile list (a batch's rays are its
         # tiles' rays, tile by tile)
@@ -655,7 +665,18 @@ class _Renderer:
             # only the rays that meet the object's box (a tile's cells hold it somewhere in the
             # tile's frustum, not on every ray)
             rows = rows[_meets_box(obj, ctx["origins"][rows], ctx["dirs"][rows])]
-            return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts, rows=rows)
+            live = None
+            if len(perts):
+                # each ray only the batch's perturbations live in its own tile's cells: one live
+                # elsewhere in the batch would widen the ray's hull, move its steps and make the
+                # image depend on how the rays are batched (on the thread count)
+                ntile = len(ctx["rstart"])
+                in_tile = np.zeros((ntile, len(perts)), dtype=bool)
+                in_tile[self.tile_of_leaf[L.pair_cell[L.trip_pair[tsel]]],
+                        np.searchsorted(perts, L.trip_pert[tsel])] = True
+                live = in_tile[np.repeat(np.arange(ntile), ctx["rcount"])]
+            return zscan.RayCoefficients(obj, ctx["origins"], ctx["dirs"], perts, rows=rows,
+                                         live=live)
         # many perturbations: each tile's rays get only the perturbations live in its cells
         ttile = self.tile_of_leaf[L.pair_cell[L.trip_pair[tsel]]]
         tpert = L.trip_pert[tsel]
@@ -1073,6 +1094,13 @@ class _Renderer:
         d2[:, 1:-1] = np.abs(s[:, :-2] - 2 * s[:, 1:-1] + s[:, 2:])
         d2[:, 0] = np.abs(s[:, 1] - s[:, 0])
         d2[:, -1] = np.abs(s[:, -1] - s[:, -2])
+        # a ray's last step before zero-length ones (its interval ended inside the pass) as the
+        # pass's last: whether a ray's pass is cut short at those steps (half passes, taken when
+        # enough rays of the batch end early) must not change its result
+        end = np.nonzero((L[:, 2:] <= 0) & (L[:, 1:-1] > 0))
+        if len(end[0]):
+            r, c = end[0], end[1] + 1
+            d2[r, c] = np.abs(s[r, c] - s[r, c - 1])
         T = ctx["film"].T[rows][:, None]
         smax = obj.sigma0 * _texture_max(obj)                 # the largest extinction
         err = smax * L * d2 * (T / 24.0)

@@ -35,9 +35,14 @@ def _cell_world_lengths(camera, size, t0, t1):
     return lateral, (t1 - t0)
 
 
-def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, cancel=None):
+def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, cancel=None,
+              share=None):
     """Leaf cells of the scene. min_depth: cells are not split in depth below this world length
-    (the marched Z-scan steps through cells anyway); cancel() is polled once a level."""
+    (the marched Z-scan steps through cells anyway); cancel() is polled once a level.
+    share=(k, n): only the leaves of the rows of leaf tiles r with r % n == k (a worker
+    process's share, parallel.py): a cell is dropped once it is one tile wide and in another
+    row (leaves are one tile wide, and a cell's leaves depend on it alone, so the shares' leaves
+    are exactly the whole render's)."""
     W, H = camera.width, camera.height
     objs = cscene.objects
     stats = stats if stats is not None else {}
@@ -69,6 +74,9 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     x0 = gx.ravel().astype(np.int64)
     y0 = gy.ravel().astype(np.int64)
     size = np.full(x0.shape, root, dtype=np.int64)
+    if share is not None:
+        mine = (size > leaf) | ((y0 // leaf) % share[1] == share[0])
+        x0, y0, size = x0[mine], y0[mine], size[mine]
     t0 = np.full(x0.shape, t_lo)
     t1 = np.full(x0.shape, t_hi)
     C = len(x0)
@@ -202,6 +210,8 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
         ct1 = np.where(ss, pt1, np.where(which == 0, mid, pt1))
         cdl = dlevel[parent] + np.where(ss, 0, 1)
         inside = (cx0 < W) & (cy0 < H)
+        if share is not None:
+            inside &= (csize > leaf) | ((cy0 // leaf) % share[1] == share[0])
         child_ids = np.full(len(parent), -1, dtype=np.int64)
         child_ids[inside] = np.arange(inside.sum())
         parent, which = parent[inside], which[inside]

@@ -130,15 +130,18 @@ class RayCoefficients:
     CHUNK = 1 << 21
 
     def __init__(self, obj, origins, dirs, perts, t_lo=None, t_hi=None, rows=None,
-                 hull_only=False):
+                 hull_only=False, live=None):
         """rows: the rays (indices) that need coefficients; the others get no perturbations and
-        an empty clip range (and, when they are most rays, zero coefficients).  hull_only:
+        an empty clip range (and, when they are most rays, zero coefficients).  live: (rays,
+        perturbations) which perturbations each ray may have (the others dropped for it, as if
+        it did not pierce them).  hull_only:
         only clip0/clip1 (the perturbations' coefficients are not kept: K = 0)."""
         if rows is not None and 2 * len(rows) < len(origins):
             full_n = len(origins)
             sub = RayCoefficients(obj, origins[rows], dirs[rows], perts,
                                   None if t_lo is None else t_lo[rows],
-                                  None if t_hi is None else t_hi[rows])
+                                  None if t_hi is None else t_hi[rows],
+                                  live=None if live is None else live[rows])
             for name in ("o", "d", "tm", "base", "A", "B", "C", "amp", "clip0", "clip1"):
                 v = getattr(sub, name)
                 if v is None:
@@ -204,6 +207,8 @@ class RayCoefficients:
                     lo_r[~bounded] = -np.inf
                     hi_r[~bounded] = np.inf
                 touch[amp_p == 0] = False
+                if live is not None:
+                    touch &= live[sl].T
                 if unwanted is not None:
                     touch[:, unwanted[sl]] = False
                 bulge = touch & (amp_p < 0)[:, None]
