@@ -13,9 +13,9 @@ from reference import look_at
 FCLOUDS = [sys.executable, "-m", "fclouds.cli"]
 
 
-def run(*args, cwd=None):
+def run(*args, cwd=None, env=None):
     return subprocess.run(FCLOUDS + [str(a) for a in args], capture_output=True, text=True,
-                          cwd=cwd, timeout=300)
+                          cwd=cwd, timeout=300, env=env)
 
 
 def small_scene(path, **over):
@@ -91,3 +91,25 @@ def test_bad_input_gives_one_line_error_and_keeps_existing_output(tmp_path):
 def test_bad_override_is_refused(tmp_path):
     r = run("render", small_scene(tmp_path / "s.json"), "-o", tmp_path / "a.png", "--width", "-3")
     assert r.returncode == 2 and "--width" in r.stderr
+
+
+def test_worker_processes_from_the_command_line(tmp_path):
+    """--parallel processes --threads 2 renders the image --parallel threads does (to float
+    round-off) and says so with --stats; a worker's failure is a one-line error, exit code 1."""
+    import os
+    scene = small_scene(tmp_path / "s.json")
+    outs = {}
+    for mode in ("threads", "processes"):
+        out = tmp_path / f"{mode}.exr"
+        r = run("render", scene, "-o", out, "--threads", "2", "--parallel", mode, "--stats")
+        assert r.returncode == 0, r.stderr
+        assert f"2 {mode}" in r.stdout
+        outs[mode] = image_io.read_exr(out)
+    assert outs["threads"]["A"].max() > 0.5
+    for ch in "RGBAZ":
+        assert np.abs(outs["threads"][ch] - outs["processes"][ch]).max() <= 1e-6, ch
+    env = dict(os.environ, FCLOUDS_TEST_WORKER_FAILURE="the texture went away")
+    r = run("render", scene, "-o", tmp_path / "f.exr", "--threads", "2", "--parallel", "processes",
+            env=env)
+    assert r.returncode == 1 and "the texture went away" in r.stderr
+    assert "Traceback" not in r.stderr and not (tmp_path / "f.exr").exists()

@@ -61,6 +61,10 @@ def cmd_render(args):
         data.setdefault("render", {})["samples_per_pixel"] = args.samples
     if args.tolerance is not None and isinstance(data, dict):
         data.setdefault("render", {})["tolerance"] = args.tolerance
+    if args.threads is not None and isinstance(data, dict):
+        data.setdefault("render", {})["threads"] = args.threads
+    if args.parallel is not None and isinstance(data, dict):
+        data.setdefault("render", {})["parallel"] = args.parallel
     base_dir = Path(args.scene).resolve().parent
     scene = sc.validate(data, base_dir=base_dir)
     result = render_scene(scene, base_dir=base_dir, progress=_progress_printer(sys.stderr))
@@ -74,7 +78,8 @@ def cmd_render(args):
     if args.stats:
         s = result.stats
         print(f"{', '.join(map(str, outs))}: {scene['camera']['width']}x{scene['camera']['height']} "
-              f"in {s['seconds']:.3f} s ({s['mode']}), rays {s['rays']}, samples {s['samples']}, "
+              f"in {s['seconds']:.3f} s ({s['mode']}, {s['threads']} {s['parallel']}), "
+              f"rays {s['rays']}, samples {s['samples']}, "
               f"cells visited {s['cells_visited']}, culled {s['cells_culled']}, "
               f"leaves {s['leaves']}")
     return 0
@@ -127,6 +132,11 @@ def build_parser():
     r.add_argument("--height", type=_positive_int, help="override camera.height")
     r.add_argument("--samples", type=_positive_int, help="override render.samples_per_pixel")
     r.add_argument("--tolerance", type=float, help="override render.tolerance")
+    r.add_argument("--threads", type=int, help="override render.threads (0 = as many as cores, "
+                   "at most 4)")
+    r.add_argument("--parallel", choices=["auto", "threads", "processes"],
+                   help="override render.parallel (processes: worker processes, faster than "
+                   "threads; see docs/scene-format.md)")
     r.add_argument("--stats", action="store_true", help="print timing and subdivision figures")
     r.set_defaults(func=cmd_render)
     v = sub.add_parser("validate", help="check a scene description and print every problem")
@@ -158,6 +168,9 @@ def main(argv=None):
         return 1
     except MemoryError:
         print("fclouds: error: out of memory (lower the resolution or samples)", file=sys.stderr)
+        return 1
+    except RuntimeError as e:          # a render worker process failed (parallel.py)
+        print(f"fclouds: error: {e}", file=sys.stderr)
         return 1
 
 
