@@ -346,13 +346,6 @@ class _Grid:
             s_hi = t0 + (ksp + 1) * ht
             cnt = 0
 
-            def sig(t, rows=None):
-                nonlocal cnt
-                o = co if rows is None else co[rows]
-                dd = cd if rows is None else cd[rows]
-                cnt += len(t)
-                return dens(o + t[:, None] * dd)
-
             def sig_rows(t, o=None, dd=None):
                 """sig at t (columns, k): each column's k points, in calls of about _GROUP
                 points (whole columns)."""
@@ -382,7 +375,7 @@ class _Grid:
                 if stop():
                     raise RenderCancelled()
                 mid = 0.5 * (a[need] + b[need])
-                inside = sig(mid, need) > 0
+                inside = sig_rows(mid[:, None], co[need], cd[need])[:, 0] > 0
                 b[need] = np.where(inside, mid, b[need])
                 a[need] = np.where(inside, a[need], mid)
             # a genuine entry: no medium at the start of the window (else the steep rise lies

@@ -203,7 +203,7 @@ class _Pool:
             self.broken = True
             raise RuntimeError(f"render worker {k} is gone ({e}): {self._tail(k)}") from e
         pending = set(range(self.n))
-        parts, error, cancelled, done = [], None, False, 0
+        parts, error, cancelled, done, nbs, shown = [], None, False, 0, {}, 0.0
         try:
             while pending:
                 if not cancelled and cancel is not None and cancel():
@@ -225,12 +225,13 @@ class _Pool:
                 if msg[1] != jid:
                     continue                  # a cancelled render's last words
                 if kind == "batch":
-                    _, _, _, bi, nb, res = msg
-                    if bi is not None:
-                        on_batch(res)
-                        done += 1
-                        if progress is not None and nb:
-                            progress(min(done / nb, 1.0))
+                    _, _, _, _bi, nbs[k], res = msg
+                    on_batch(res)
+                    done += 1
+                    # of the batches of the workers heard from so far (never going back)
+                    shown = max(shown, done / sum(nbs.values()))
+                    if progress is not None:
+                        progress(min(shown, 1.0))
                     continue
                 pending.discard(k)
                 if kind == "done":

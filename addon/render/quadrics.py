@@ -114,18 +114,15 @@ def ray_features(p0, d):
     return f2, f1, f0, np.stack([dx, dy, dz])
 
 
-def ray_coefficients(coefs, p0, d, by_quadric=False, features=None):
+def ray_coefficients(coefs, p0, d, features=None):
     """Polynomial coefficients of K quadrics along n rays p(u) = p0 + u d.
 
-    Returns (a, b, c), each (n, K): Q_k(p0 + u d) = a u^2 + b u + c; by_quadric: each (K, n)
-    instead (one quadric's values contiguous along the rays).  features: ray_features(p0, d),
-    when already at hand."""
+    Returns (a, b, c), each (K, n) (one quadric's values contiguous along the rays):
+    Q_k(p0 + u d) = a u^2 + b u + c.  features: ray_features(p0, d), when already at hand."""
     coefs = np.asarray(coefs)
     f2, f1, f0, lin = ray_features(p0, d) if features is None else features
     quad = coefs[:, :6]                        # (K, 6)
-    if by_quadric:
-        return quad @ f2, quad @ f1 + coefs[:, 6:9] @ lin, coefs @ f0
-    return f2.T @ quad.T, f1.T @ quad.T + lin.T @ coefs[:, 6:9].T, f0.T @ coefs.T
+    return quad @ f2, quad @ f1 + coefs[:, 6:9] @ lin, coefs @ f0
 
 
 def box_span(o, d, lo, hi):

@@ -452,18 +452,12 @@ class _Renderer:
         cells of its rows alone (subdivision.py's share) and batches of its tiles; emit(bi, nb,
         result) for each.  Returns the render's counters other than the batches' own."""
         if self._rig_args is not None:
-            self._rig_job = Future()
-            try:
-                self._build_rig()
-            except BaseException as e:
-                self._rig_job.set_exception(e)
-                raise
+            self._build_rig()
+            self._rig_job = Future()           # built: _light_rig finds it done
             self._rig_job.set_result(None)
         self._plan(self._subdivide(share=(k, n)), 1, share=(k, n))
         for bi in range(self.nb):
             emit(bi, self.nb, self._batch(bi))
-        if self.nb == 0:
-            emit(None, 0, None)
         stats = {key: v for key, v in self._stats.items() if key not in BATCH_COUNTERS}
         stats["share_of_cells"] = True           # its counts of cells are its share's
         if self._rig_job is not None:
@@ -744,7 +738,6 @@ class _Renderer:
             tval = tex.astype(np.float64) if tex is not None else np.ones(len(hit))
             col = obj.color(tval) if callable(obj.color) else np.broadcast_to(obj.color, (len(hit), 3))
             if obj.shading == "phong" and self._rig_job is not None:
-                self._light_rig()
                 g = obj.gradient(po)
                 nw = g @ obj.Minv[:3, :3]          # outward normal in the world (grad F)
                 vis = self._surface_visibility(pw, nw, ctx)
@@ -1084,9 +1077,10 @@ class _Renderer:
         is taken to err by half of it within the step, over the part of the step in the band (F
         crosses a band w wide in w / |dF| of a step): s errs by misfit / (2 max(|dF|, w)).  At a
         pass's ends, where the misfit is unknown, the midpoint rule's measure stands in: s''
-        from the second difference of the neighbouring steps' s, an error L^2 s'' / 24.  A step whose optical-depth error (sigma0
-        L times that, times the ray's transmittance) exceeds an eighth of the tolerance is cut
-        into n = ceil(sqrt(that / (tol / 8))) sub-steps (2..8)."""
+        from the second difference of the neighbouring steps' s, an error L^2 s'' / 24.  A step
+        whose optical-depth error (sigma0 L times that, times the ray's transmittance) exceeds
+        an eighth of the tolerance is cut into n = ceil(sqrt(that / (tol / 8))) sub-steps
+        (2..8)."""
         m, C = s.shape
         f32 = np.float32
         L = (bnd[:, 1:] - bnd[:, :-1]) * np.take(ctx["dlen"], rows)[:, None]

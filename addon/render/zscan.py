@@ -174,7 +174,7 @@ class RayCoefficients:
         feats = qd.ray_features(p0, self.d) if len(perts) and n <= self.CHUNK // len(perts) \
             else None
         a, b, c = (x[0] for x in qd.ray_coefficients(obj.coef[None], p0, self.d,
-                                                      by_quadric=True, features=feats))
+                                                      features=feats))
         self.base = np.stack([a, b, c], axis=1)
         self.K = 0
         self.A = self.B = self.C = self.amp = None
@@ -193,7 +193,7 @@ class RayCoefficients:
             for s0 in range(0, n, step):
                 sl = slice(s0, min(n, s0 + step))
                 A, B, C = qd.ray_coefficients(obj.pcoef[perts], p0[sl], self.d[sl],
-                                              by_quadric=True, features=feats)
+                                              features=feats)
                 disc, lo_r, hi_r = _quadratic_roots(A, B, C)
                 # A < 0: support is [lo_r, hi_r] (empty without real roots); otherwise unbounded
                 bounded = A < 0
@@ -219,8 +219,8 @@ class RayCoefficients:
                 hull_hi[sl] = np.maximum(hull_hi[sl], hi_r.max(axis=0))
                 if hull_only:
                     continue
-                live = touch.sum(axis=0)
-                k = int(live.max()) if live.size else 0
+                nlive = touch.sum(axis=0)
+                k = int(nlive.max()) if nlive.size else 0
                 K = len(perts)
                 if 4 * k > 3 * K:
                     # some ray keeps nearly all: no compaction (it would save less than it
@@ -256,13 +256,10 @@ class RayCoefficients:
                     if x.shape[1] == self.K:
                         return x
                     return np.pad(x, ((0, 0), (0, self.K - x.shape[1])))
-                if len(parts) == 1:
-                    self.A, self.B, self.C, self.amp = (pad(x) for x in parts[0][:4])
-                else:
-                    self.A = np.concatenate([pad(p[0]) for p in parts])
-                    self.B = np.concatenate([pad(p[1]) for p in parts])
-                    self.C = np.concatenate([pad(p[2]) for p in parts])
-                    self.amp = np.concatenate([pad(p[3]) for p in parts])
+                # one chunk (the usual case) as it is: no copy
+                self.A, self.B, self.C, self.amp = (
+                    pad(parts[0][i]) if len(parts) == 1 else
+                    np.concatenate([pad(p[i]) for p in parts]) for i in range(4))
         self.pert_evals_saved = len(perts) - self.K
         # clip box along each ray, in t
         if obj.bounds is not None:
