@@ -938,24 +938,50 @@ class _Renderer:
                 grow = np.where(ctx["sharp"][rows], 1.0, grow)
             h_w = e_h[e] * grow
             # where the cell's extinction bound caps the step: F's bounds over the pass's span of
-            # the ray show how much extinction the span can hold
+            # the ray, piece by piece (one piece per uncapped step), show how much extinction
+            # each part of it can hold.  Leading pieces that can hold none are skipped (the air
+            # before a dense medium: bounded over the whole span, the ray crept toward it in
+            # passes of steps sized for the medium, 41 % of the dense target's steps), and the
+            # step is the longest that keeps the pass within pieces it is safe for
             cb = np.nonzero(capped[e])[0]
             if len(cb):
                 grow_c = grow[cb] if self.adaptive_steps else 1.0
                 H = e_hobj[e[cb]] * grow_c
-                span = np.minimum(b[cb], a[cb] + C * H / dlen[rows[cb]])
-                sig_span = np.zeros(len(cb))
+                Ht = H / dlen[rows[cb]]
+                pe = np.minimum(a[cb, None] + Ht[:, None] * steps_c[None, :], b[cb, None])
+                sig_p = np.zeros((len(cb), C))
                 for k, oi in enumerate(vids):
                     sel = np.nonzero(e_mask[e[cb], k])[0]
                     if len(sel) == 0:
                         continue
                     o, rc = self.cscene.objects[oi], coeffs[oi]
-                    rr = rows[cb[sel]]
+                    rr = np.repeat(rows[cb[sel]], C)
                     tm = rc.tm[rr]
-                    Flo, _ = rc.bounds(rr, a[cb[sel]] - tm, span[sel] - tm)
+                    Flo, _ = rc.bounds(rr, pe[sel, :-1].ravel() - tm, pe[sel, 1:].ravel() - tm)
                     s_hi = (Flo <= 0).astype(float) if o.edge <= 0 else np.clip(-Flo / o.edge, 0.0, 1.0)
-                    sig_span[sel] += o.sigma0 * tmaxes[k] * s_hi
-                h_w[cb] = np.minimum(H, st.tau_step / np.maximum(sig_span, 1e-300) * grow_c)
+                    sig_p[sel] += (o.sigma0 * tmaxes[k] * s_hi).reshape(len(sel), C)
+                sig_p[pe[:, 1:] <= pe[:, :-1]] = 0.0      # pieces past the interval's end
+                held = sig_p > 0
+                k0 = np.argmax(held, axis=1)
+                none = ~held.any(axis=1)
+                # from the first piece that can hold medium, steps for the most any piece from
+                # there to the span's end can hold, the pass kept within those pieces (sizing
+                # the steps by the nearer pieces alone, larger, erred 0.42 % instead of 0.24 % on
+                # the storm cloud at tolerance 0.003)
+                rest = np.where(np.arange(C)[None, :] >= k0[:, None], sig_p, 0.0).max(axis=1)
+                h_w[cb] = np.where(none, H, np.minimum(
+                    H * (C - k0) / C, st.tau_step / np.maximum(rest, 1e-300) * grow_c))
+                start = pe[np.arange(len(cb)), k0]
+                mv = np.nonzero(~none & (start > a[cb]))[0]
+                a[cb[mv]] = start[mv]
+                if np.any(none):
+                    # nothing within the span: the ray moves on to its end without sampling
+                    keep = self._skip_spans(cb[none], pe[none, -1], rows, b, t_cur, ptr)
+                    rows, e, a, b, h_w = rows[keep], e[keep], a[keep], b[keep], h_w[keep]
+                    if np.ndim(grow):
+                        grow = grow[keep]
+                    if len(rows) == 0:
+                        continue
             # a ray whose last pass met no medium, in an interval no object fills: a pass's span
             # where F > 0 for every object there (a float32 lower bound) holds nothing: skipped.
             # Worth it where the rays carry many perturbations (cells fit clouds of many small
@@ -975,12 +1001,7 @@ class _Renderer:
                     tm = rc.tm[rr]
                     empty[sel] &= rc.empty32(rr, a[sk[sel]] - tm, span[sel] - tm)
                 if np.any(empty):
-                    es = sk[empty]
-                    self.stats["spans_skipped"] += len(es)
-                    t_cur[rows[es]] = span[empty]
-                    ptr[rows[es][span[empty] >= b[es]]] += 1
-                    keep = np.ones(len(rows), dtype=bool)
-                    keep[es] = False
+                    keep = self._skip_spans(sk[empty], span[empty], rows, b, t_cur, ptr)
                     rows, e, a, b, h_w = rows[keep], e[keep], a[keep], b[keep], h_w[keep]
                     if np.ndim(grow):
                         grow = grow[keep]
@@ -1015,6 +1036,16 @@ class _Renderer:
                 if len(rows[g]):
                     self._sample_pass(rows[g], e[g], bnd[g, :width + 1], e_end[g], b_end[g],
                                       full_rows[g], ctx, coeffs, vids, e_mask, t_cur, ptr, air)
+
+    def _skip_spans(self, es, end, rows, b, t_cur, ptr):
+        """Rays rows[es] move on to depths end (nothing to sample before them), to their next
+        interval where end reaches the interval's end b; the mask of the rows left to sample."""
+        self.stats["spans_skipped"] += len(es)
+        t_cur[rows[es]] = end
+        ptr[rows[es][end >= b[es]]] += 1
+        keep = np.ones(len(rows), dtype=bool)
+        keep[es] = False
+        return keep
 
     def _sample_pass(self, rows, e, bnd, e_end, b_end, full_rows, ctx, coeffs, vids, e_mask,
                      t_cur, ptr, air):
