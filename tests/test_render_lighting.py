@@ -365,6 +365,69 @@ def test_dense_sunlit_slab_within_the_tolerance(sigma):
     assert np.abs(rel).max() <= 0.01
 
 
+def _sphere_chord(o, d):
+    """Where rays o + t d (d unit) are inside the unit sphere: (t_in, t_out), inf/-inf if never."""
+    b = np.einsum("ij,ij->i", o, d)
+    c = np.einsum("ij,ij->i", o, o) - 1.0
+    disc = b * b - c
+    s = np.sqrt(np.maximum(disc, 0.0))
+    return np.where(disc > 0, -b - s, np.inf), np.where(disc > 0, -b + s, -np.inf)
+
+
+def test_dense_side_lit_sphere_within_the_tolerance():
+    """A dense soft-edged sphere (sigma 200, edge 0.3 in F: a band 0.15 deep) lit from the side
+    by a sun and a sky (ambient 0.2), seen across its terminator: the light enters it within a
+    fraction of a light-grid cell, and where the sun grazes it the transmittance changes
+    faster across the grid's columns than their interpolation follows.  Truth: brute-force
+    single scattering, midpoint steps of 0.002 along the camera ray and along a shadow ray to
+    the sun from every sample (it agrees with steps of 0.001 to 1e-4).  The image (RGB, RMSE
+    over the mean) must be within the render tolerance, 0.01; with the grid alone it erred
+    5.6 % (the lookups the light's silhouette crosses now take the exact optical depth along
+    their shadow rays, LightRig.exact)."""
+    sun = np.array([0.94, 0.34, 0.0])
+    sun /= np.linalg.norm(sun)
+    sigma, edge, amb, E, albedo = 200.0, 0.3, 0.2, 3.0, 0.9
+    cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
+           "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
+    sph = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
+           "material": {"type": "volume", "density": sigma, "edge": edge,
+                        "albedo": [albedo] * 3, "phase_g": 0.0}}
+    scene = validate(make(cam, [sph], [{"type": "sun", "direction": sun.tolist(), "irradiance": E},
+                                       {"type": "ambient", "color": [amb] * 3}],
+                          render={"tolerance": 0.01, "transmittance_epsilon": 1e-3}))
+    res = render_scene(scene)
+    assert res.stats["exact_shadow_rays"] > 0
+
+    def sig(p):
+        return sigma * np.clip((1.0 - np.einsum("...j,...j->...", p, p)) / edge, 0.0, 1.0)
+
+    o, d, _ = pixel_rays(scene["camera"])
+    t0, t1 = _sphere_chord(o, d)
+    h = 0.002
+    rad, tau = np.zeros(len(o)), np.zeros(len(o))
+    for k in range(int(np.ceil(np.max(np.where(np.isfinite(t0), t1 - t0, 0.0)) / h))):
+        t = t0 + (k + 0.5) * h
+        live = np.nonzero((t < t1) & (tau < 14.0))[0]
+        if len(live) == 0:
+            break
+        p = o[live] + t[live, None] * d[live]
+        sg = sig(p)
+        keep = sg > 0
+        live, p, sg = live[keep], p[keep], sg[keep]
+        toward = -np.broadcast_to(sun, p.shape)
+        _, t_exit = _sphere_chord(p, toward)
+        ss = (np.arange(int(np.ceil(t_exit.max() / h))) + 0.5) * h
+        q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
+        tau_sun = (sig(q) * (ss[None, :] < t_exit[:, None])).sum(axis=1) * h
+        S = E / (4.0 * math.pi) * np.exp(-tau_sun) + amb
+        rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * albedo * S
+        tau[live] += sg * h
+    got = rgb_of(res)
+    assert rad.max() > 0.1 and (rad > 0).sum() > 300
+    err = np.sqrt(np.mean((got - rad[:, None]) ** 2)) / rad.mean()
+    assert err <= 0.01
+
+
 # -------------------------------------------------------------------------------------------------
 # 5. point light
 

@@ -52,3 +52,54 @@ def test_ray_polynomials_of_many_perturbations_are_F_along_the_ray():
     empty = rc.empty32(r, u0, u1)
     assert empty.any() and not empty.all()
     assert np.all(fs[empty] > 0)
+
+
+def _demo_volume(density, edge, bounds):
+    """The demo cumulus's base and its bulges (no texture), optionally clipped by a box."""
+    import json
+    import os
+    from fclouds import scene as sc
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    data = json.load(open(os.path.join(root, "examples", "cumulus.json")))
+    obj = data["objects"][0]
+    obj["perturbations"] = [p for p in obj["perturbations"] if p["amplitude"] < 0][:12]
+    obj["material"].update(texture=None, density=density, edge=edge)
+    if bounds:
+        obj["bounds"] = {"min": [-3, -3, -0.45], "max": [3, 3, 3]}
+    return sc.validate({"format": "functional-clouds", "version": 1, "camera": data["camera"],
+                        "objects": [obj]})
+
+
+def test_line_optical_depth_is_the_brute_force_integral():
+    """Shadow rays of dense media (LightRig.exact): the optical depth along segments from points
+    inside and around the cloud (12 bulges), soft-edged, and hard-edged clipped by a box,
+    against the midpoint rule with steps h = 2e-4 through the test's own F
+    (reference.sigma_world).  The midpoint rule errs by up to sigma h / 2 where a segment
+    crosses a hard boundary (at most 6 here), by far less across a soft edge's band: allowed
+    |delta tau| <= 3 sigma h + 1e-3 tau for the hard edge, 2e-3 + 1e-3 tau for the soft one."""
+    from reference import sigma_world
+    from fclouds.objects import compile_scene
+    from fclouds.quadrics import box_span
+    rng = np.random.default_rng(7)
+    sigma, h = 50.0, 2e-4
+    for edge, bounds, slack in ((0.25, False, 2e-3), (0.0, True, 3 * 50.0 * 2e-4)):
+        scene = _demo_volume(sigma, edge, bounds)
+        obj = compile_scene(scene).objects[0]
+        lo, hi = obj.world_box()
+        p = lo + (hi - lo) * rng.random((2000, 3))
+        inside = sigma_world(scene, p) > 0
+        p = np.concatenate([p[inside][:40], p[~inside][:20]])
+        d = rng.normal(size=p.shape)
+        d /= np.linalg.norm(d, axis=1)[:, None]
+        dist = rng.uniform(0.05, 2.0, len(p))
+        dist[::4] = np.inf                                    # suns: to the cloud's end
+        got = zscan.line_optical_depth(obj, p, d, dist)
+        _, t_out = box_span(p, d, lo, hi)
+        end = np.minimum(dist, t_out)
+        want = np.zeros(len(p))
+        for i in range(len(p)):
+            s = (np.arange(int(np.ceil(end[i] / h))) + 0.5) * h
+            s = s[s < end[i]]
+            want[i] = sigma_world(scene, p[i] + s[:, None] * d[i]).sum() * h
+        assert (want > 1.0).sum() > 20 and (want == 0).sum() > 5
+        assert np.all(np.abs(got - want) <= slack + 1e-3 * want)

@@ -175,7 +175,11 @@ class _Grid:
 
     fine = None
 
-    def _lookup(self, fi, fj, fk):
+    def _lookup(self, fi, fj, fk, spread=False):
+        """Optical depth at grid coordinates (float32); with spread, also how far apart the
+        transmittances of the lookup's four columns are at its depth (max - min of exp(-tau)
+        over them: large where the light's silhouette crosses the cell, a terminator or a
+        shadow's edge, which no interpolation between the columns resolves)."""
         nu, nv, nw = self.tau.shape
         q = self._quad_table()
         fi = np.clip(np.asarray(fi, dtype=np.float32), 0.0, nu - 1.0001)
@@ -188,15 +192,21 @@ class _Grid:
         idx = np.int64 if nu * nv * nw >= 2 ** 31 else np.int32
         base = (i0.astype(idx) * nv + j0) * nw + k0
         out = None
+        tmin = tmax = None
         for di, wx in ((0, 1 - tx), (1, tx)):
             c = np.take(q, base + di * nv * nw, axis=0)
             lo = c[:, 0] + tz * (c[:, 1] - c[:, 0])
             hi = c[:, 2] + tz * (c[:, 3] - c[:, 2])
             v = wx * (lo + ty * (hi - lo))
             out = v if out is None else out + v
+            if spread:
+                a, b = np.minimum(lo, hi), np.maximum(lo, hi)
+                tmin = a if tmin is None else np.minimum(tmin, a)
+                tmax = b if tmax is None else np.maximum(tmax, b)
+        spr = np.exp(-tmin) - np.exp(-tmax) if spread else None
         if self.fine is not None:
-            self._fine_lookup(i0, j0, tx, ty, fk, out)
-        return out
+            self._fine_lookup(i0, j0, tx, ty, fk, out, spr)
+        return (out, spr) if spread else out
 
     # entry tables ----------------------------------------------------------------------------
     def _coarse(self, col, x):
@@ -209,7 +219,7 @@ class _Grid:
         a = tf[col, k]
         return a + f * (tf[col, k + 1] - a)
 
-    def _fine_lookup(self, i0, j0, tx, ty, fk, out):
+    def _fine_lookup(self, i0, j0, tx, ty, fk, out, spread=None):
         """Replace the trilinear value where a lookup's four columns hold entry tables.
 
         Trilinear interpolation of tau across a boundary the light enters a dense medium through
@@ -297,6 +307,11 @@ class _Grid:
             tau[r, c] = self._coarse(col, (e[r, c] + d[r, 0]).astype(np.float64)) + \
                 F["offset"][j[r, c]]
         out[S] = np.minimum(np.einsum("nc,nc->n", w, tau), 1e4)
+        if spread is not None:
+            # the columns read at the same depth below their own entries (a corner without
+            # medium: transmittance 1)
+            T = np.where(m, np.exp(-tau), f32(1.0))
+            spread[S] = T.max(axis=1) - T.min(axis=1)
 
     def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
@@ -747,6 +762,16 @@ class LightRig:
     (surfaces that cast shadows onto volumes and each other); cancel() -> bool polled while building.
     """
 
+    #: exact(points (n, 3), dirs (n, 3) unit toward the light, dist (n,)) -> optical depth (n,)
+    #: along those segments without the grid's interpolation (the renderer sets it where it can
+    #: integrate every medium along lines: zscan.line_optical_depth); None: grids only
+    exact = None
+    #: a sun lookup whose four columns' transmittances differ by more than this at its depth
+    #: (the light's silhouette, a terminator or a shadow's edge crosses its cell) takes the
+    #: exact optical depth, when there is one (``exact``): half the light tolerance, within
+    #: [0.01, 0.2] (set in __init__)
+    exact_spread = 0.05
+
     def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None,
                  span=None):
         import time
@@ -759,6 +784,10 @@ class LightRig:
         a, b, c = (float(ms.get(k, 0.5)) for k in ("a", "b", "c"))
         self.octaves = [(a ** k, b ** k, c ** k) for k in range(max(n_oct, 1))]
         self.max_nodes = float(q.get("light_grid_nodes", 6e6))
+        # the dense target cloud (sigma 200) at render tolerance 0.01 (light 0.1): error 1.43 %
+        # with the grid alone, 0.40 % at 0.05, 0.31 % at 0.02 (bench/results, docs/lighting.md)
+        self.exact_spread = float(np.clip(0.5 * float(q.get("light_tolerance", q.get("tolerance", 0.01))),
+                                          0.01, 0.2))
         self.fine_dtau = entry_threshold(float(q.get("light_tolerance", q.get("tolerance", 0.01))))
         self.has_volume = bounds_world is not None and density is not None
         if self.has_volume:
@@ -929,7 +958,18 @@ class LightRig:
                             cache[fk] = grid.ray_frame(origins, dirs)
                         og, dg = cache[fk]
                         f = np.take(og, r, axis=0) + t.astype(np.float32)[:, None] * np.take(dg, r, axis=0)
-                        taus.append((w, grid._lookup(f[:, 0], f[:, 1], f[:, 2])))
+                        if self.exact is None:
+                            taus.append((w, grid._lookup(f[:, 0], f[:, 1], f[:, 2])))
+                            continue
+                        tau, spr = grid._lookup(f[:, 0], f[:, 1], f[:, 2], spread=True)
+                        ex = np.flatnonzero(spr > self.exact_spread)
+                        if len(ex):
+                            re = np.take(r, ex)
+                            p = np.take(origins, re, axis=0) + np.take(t, ex)[:, None] * np.take(dirs, re, axis=0)
+                            tau[ex] = self.exact(p, np.broadcast_to(-grid.w, p.shape),
+                                                 np.full(len(ex), np.inf))
+                            cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
+                        taus.append((w, tau))
                 else:
                     taus = [(1.0, np.zeros(m))]
                 acc = np.zeros(m, dtype=np.float32)

@@ -33,7 +33,7 @@ from .blas import single_threaded_blas
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
 BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_samples", "pad_samples",
-                  "spans_skipped")
+                  "spans_skipped", "exact_shadow_rays")
 RAYS_PER_BATCH = 16384
 PERT_COST = 16.0               # live perturbations that cost a sample as much as the rest of it
 LEAVES_PER_WAVE = 2
@@ -165,6 +165,37 @@ def _texture_max(obj):
         return 1.0
     lo_t, hi_t = obj.texture.value_range
     return (1.0 - lo_t) if obj.inverse else hi_t
+
+
+def _skin_depth(obj, n=20):
+    """How deep (world units) light entering a volume through its edge goes before it has met
+    an optical depth of 1, at the volume's largest extinction sigma_m (sigma0 x largest texture
+    factor): 1 / sigma_m behind a hard edge; through a soft edge's band, w wide in the world
+    (edge / |grad F|, the 90th percentile of |grad F| over the band: its thinner parts), where
+    the extinction ramps up linearly, sqrt(2 w / sigma_m) when that lies within the band, else
+    w / 2 + 1 / sigma_m.  The light's transmittance changes that fast across the volume's
+    terminator and its self-shadows' edges.  None where it cannot be estimated (no extinction,
+    an unbounded box, a band the n^3 probe points miss)."""
+    smax = obj.sigma0 * _texture_max(obj)
+    if not smax > 0:
+        return None
+    if obj.edge <= 0:
+        return 1.0 / smax
+    lo, hi = obj.box
+    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+        return None
+    g = [np.linspace(lo[k], hi[k], n) for k in range(3)]
+    p = np.stack(np.meshgrid(*g, indexing="ij"), axis=-1).reshape(-1, 3)
+    Fv = obj.F(p)
+    band = (Fv < 0) & (Fv > -obj.edge)
+    if band.sum() < 8:
+        return None
+    # world gradient: F(Minv x) has gradient Minv^T grad F (rows: grad F @ Minv)
+    grad = np.linalg.norm(obj.gradient(p[band]) @ obj.Minv[:3, :3], axis=1)
+    w = obj.edge / max(float(np.percentile(grad, 90)), 1e-300)
+    if smax * w >= 2.0:
+        return math.sqrt(2.0 * w / smax)
+    return 0.5 * w + 1.0 / smax
 
 
 def _shadow_feature(volumes):
@@ -358,6 +389,7 @@ class _Renderer:
         self._lock = threading.Lock()
         self._stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
                            perturbations_pruned=0, leaves=0, terminated_rays=0, zero_samples=0, pad_samples=0, spans_skipped=0,
+                           exact_shadow_rays=0,
                            mode="")
         r = scene.get("render", {}) or {}
         self.threads = int(r.get("threads", 0) or 0) or min(4, os.cpu_count() or 1)
@@ -420,6 +452,18 @@ class _Renderer:
         self.rig = LightRig(lights, dens, box, q,
                             opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
                             cancel=stop, span=_medium_span(self.cscene.objects))
+        skins = [] if self.cscene.surfaces or any(o.texture is not None for o in self.volumes) \
+            else [d for d in map(_skin_depth, self.volumes) if d is not None]
+        if skins and min(skins) < 2.0 * self.rig.h_across:
+            # a medium whose light enters it within less than two grid cells (its skin depth):
+            # its terminator and its self-shadows' edges are sharper than the grid resolves.
+            # Every medium integrates exactly along lines, so the sun's lookups the light's
+            # silhouette crosses are replaced by the optical depth along their shadow rays
+            vols = self.volumes
+
+            def exact(points, dirs, dist):
+                return sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
+            self.rig.exact = exact
         self.rig_surfaces = self.rig
         if self.cscene.surfaces and self.volumes:
             self.rig_surfaces = LightRig(lights, dens, box, q, cancel=stop,
@@ -638,6 +682,7 @@ class _Renderer:
             film.gap_to(occ, t_stop[occ])
             film.done[occ] = True          # what lies behind is the host renderer's
         self.stats["terminated_rays"] += int(np.sum((film.T <= st.eps) & ~film.done))
+        self.stats["exact_shadow_rays"] += ctx.get("light_cache", {}).get("exact_shadow_rays", 0)
         film.finish(cam.far, st.background, st.film_transparent)
         return film, pix
 

@@ -20,6 +20,7 @@ step mapped back through the perspective transform) and tau = sigma L,
 import numpy as np
 
 from . import quadrics as qd
+from . import softedge
 
 MAX_ELEMS = 1 << 21        # cap on pieces x perturbations evaluated at once
 _WIDTHS = (8, 16, 32, 64, 128, 256, 512, 1024, 2048, 4096)   # slot widths rays are grouped by
@@ -628,6 +629,44 @@ def refine(rc, obj, r, u0, u1, dlen, h, sampled, jit, stats, dip_tol=1e-5, max_l
         else:
             break
     return out.parts
+
+
+def line_optical_depth(obj, origins, dirs, dist, steps=8):
+    """Optical depth of an untextured volume along segments origins + t dirs, t in [0, dist]
+    (dirs unit vectors: t in world units; dist may be inf), without sampling error where F is a
+    quadratic along the line: between where the medium can be along each line (its clip box and
+    the chords of its base quadric and bulges, RayCoefficients), a soft edge's factor is
+    integrated over ``steps`` equal steps, each from F at its ends and midpoint
+    (softedge.step_mean: exact for the base quadric alone, kinks included); a hard edge's inside
+    stretches are found by refine's bracketed roots.  Shadow rays of dense media, where light
+    grids cannot resolve the terminator (LightRig.exact)."""
+    n = len(origins)
+    out = np.zeros(n)
+    if n == 0:
+        return out
+    rc = RayCoefficients(obj, origins, dirs, np.arange(obj.npert), t_lo=np.zeros(n),
+                         t_hi=np.asarray(dist, dtype=np.float64))
+    a = np.maximum(rc.clip0, 0.0)
+    b = np.minimum(rc.clip1, dist)
+    rows = np.nonzero(b > a)[0]
+    if len(rows) == 0:
+        return out
+    a, b = a[rows], b[rows]
+    tm = rc.tm[rows]
+    if obj.edge > 0:
+        x = np.arange(steps + 1) / steps
+        bnd = a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None]
+        Fb = rc.value(rows, bnd)
+        Fm = rc.value(rows, 0.5 * (bnd[:, :-1] + bnd[:, 1:]))
+        s = softedge.step_mean(Fb[:, :-1], Fm, Fb[:, 1:], obj.edge).astype(np.float64)
+        out[rows] = obj.sigma0 * (b - a) / steps * s.sum(axis=1)
+    else:
+        stats = {"interval_evals": 0, "samples": 0}
+        for ip, u0, u1, _sh, _us in refine(rc, obj, rows, a - tm, b - tm, np.ones(n),
+                                           float(np.max(b - a)) / steps, False, np.zeros(n),
+                                           stats):
+            out += obj.sigma0 * np.bincount(ip, weights=u1 - u0, minlength=n)
+    return out
 
 
 class Film:
