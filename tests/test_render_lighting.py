@@ -3,6 +3,7 @@ lights, shadows, albedo ramps -- each against a truth computed here from the for
 docs/scene-format.md and docs/lighting.md (analytic ray geometry, closed forms, brute-force
 integration), never against the renderer's own modules."""
 
+import functools
 import math
 
 import numpy as np
@@ -374,34 +375,33 @@ def _sphere_chord(o, d):
     return np.where(disc > 0, -b - s, np.inf), np.where(disc > 0, -b + s, -np.inf)
 
 
-def test_dense_side_lit_sphere_within_the_tolerance():
-    """A dense soft-edged sphere (sigma 200, edge 0.3 in F: a band 0.15 deep) lit from the side
-    by a sun and a sky (ambient 0.2), seen across its terminator: the light enters it within a
-    fraction of a light-grid cell, and where the sun grazes it the transmittance changes
-    faster across the grid's columns than their interpolation follows.  Truth: brute-force
-    single scattering, midpoint steps of 0.002 along the camera ray and along a shadow ray to
-    the sun from every sample (it agrees with steps of 0.001 to 1e-4).  The image (RGB, RMSE
-    over the mean) must be within the render tolerance, 0.01; with the grid alone it erred
-    5.6 % (the lookups the light's silhouette crosses now take the exact optical depth along
-    their shadow rays, LightRig.exact)."""
-    sun = np.array([0.94, 0.34, 0.0])
-    sun /= np.linalg.norm(sun)
-    sigma, edge, amb, E, albedo = 200.0, 0.3, 0.2, 3.0, 0.9
+_SIDE_SUN = np.array([0.94, 0.34, 0.0]) / np.linalg.norm([0.94, 0.34, 0.0])
+_SIDE = dict(edge=0.3, amb=0.2, E=3.0, albedo=0.9)
+
+
+def _side_lit_sphere(sigma, tol):
     cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
            "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
     sph = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
-           "material": {"type": "volume", "density": sigma, "edge": edge,
-                        "albedo": [albedo] * 3, "phase_g": 0.0}}
-    scene = validate(make(cam, [sph], [{"type": "sun", "direction": sun.tolist(), "irradiance": E},
-                                       {"type": "ambient", "color": [amb] * 3}],
-                          render={"tolerance": 0.01, "transmittance_epsilon": 1e-3}))
-    res = render_scene(scene)
-    assert res.stats["exact_shadow_rays"] > 0
+           "material": {"type": "volume", "density": sigma, "edge": _SIDE["edge"],
+                        "albedo": [_SIDE["albedo"]] * 3, "phase_g": 0.0}}
+    lights = [{"type": "sun", "direction": _SIDE_SUN.tolist(), "irradiance": _SIDE["E"]},
+              {"type": "ambient", "color": [_SIDE["amb"]] * 3}]
+    return validate(make(cam, [sph], lights,
+                         render={"tolerance": tol, "transmittance_epsilon": 1e-3}))
+
+
+@functools.lru_cache(maxsize=None)
+def _side_lit_sphere_truth(sigma):
+    """Brute-force single scattering of _side_lit_sphere: midpoint steps of 0.002 along each
+    camera ray and along a shadow ray to the sun from every sample (steps of 0.001 agree to
+    1e-4 at sigma 200); per pixel radiance (grey)."""
+    edge, amb, E, albedo = (_SIDE[k] for k in ("edge", "amb", "E", "albedo"))
 
     def sig(p):
         return sigma * np.clip((1.0 - np.einsum("...j,...j->...", p, p)) / edge, 0.0, 1.0)
 
-    o, d, _ = pixel_rays(scene["camera"])
+    o, d, _ = pixel_rays(_side_lit_sphere(sigma, 0.01)["camera"])
     t0, t1 = _sphere_chord(o, d)
     h = 0.002
     rad, tau = np.zeros(len(o)), np.zeros(len(o))
@@ -414,7 +414,7 @@ def test_dense_side_lit_sphere_within_the_tolerance():
         sg = sig(p)
         keep = sg > 0
         live, p, sg = live[keep], p[keep], sg[keep]
-        toward = -np.broadcast_to(sun, p.shape)
+        toward = -np.broadcast_to(_SIDE_SUN, p.shape)
         _, t_exit = _sphere_chord(p, toward)
         ss = (np.arange(int(np.ceil(t_exit.max() / h))) + 0.5) * h
         q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
@@ -422,10 +422,28 @@ def test_dense_side_lit_sphere_within_the_tolerance():
         S = E / (4.0 * math.pi) * np.exp(-tau_sun) + amb
         rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * albedo * S
         tau[live] += sg * h
+    return rad
+
+
+@pytest.mark.parametrize("sigma,tol", [(200.0, 0.1), (200.0, 0.01), (20.0, 0.01), (20.0, 0.003)])
+def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
+    """A dense soft-edged sphere (edge 0.3 in F: a band 0.15 deep) lit from the side by a sun
+    and a sky (ambient 0.2), seen across its terminator.  Truth: brute-force single scattering
+    (_side_lit_sphere_truth).  The image (RGB, RMSE over the mean) must be within the render
+    tolerance.  It erred, at (sigma, tolerance) (200, 0.1) / (200, 0.01) / (20, 0.01) / (20,
+    0.003): 12.7 / 5.6 / 1.7 / 0.64 %, from three causes: the light grid cannot follow the
+    light across the terminator (the lookups it crosses now take the exact optical depth along
+    their shadow rays, LightRig.exact), the extinction ramping up across a step of the band
+    weights the light toward the step's far end (zscan.decay_factor_ramp), and a step holding an
+    optical depth of 4 (tolerance 0.1) lets the light decay faster than one exponential follows
+    (at most 2 now)."""
+    res = render_scene(_side_lit_sphere(sigma, tol))
+    assert res.stats["exact_shadow_rays"] > 0
+    truth = _side_lit_sphere_truth(sigma)
     got = rgb_of(res)
-    assert rad.max() > 0.1 and (rad > 0).sum() > 300
-    err = np.sqrt(np.mean((got - rad[:, None]) ** 2)) / rad.mean()
-    assert err <= 0.01
+    assert truth.max() > 0.1 and (truth > 0).sum() > 300
+    err = np.sqrt(np.mean((got - truth[:, None]) ** 2)) / truth.mean()
+    assert err <= tol
 
 
 # -------------------------------------------------------------------------------------------------

@@ -103,3 +103,27 @@ def test_line_optical_depth_is_the_brute_force_integral():
             want[i] = sigma_world(scene, p[i] + s[:, None] * d[i]).sum() * h
         assert (want > 1.0).sum() > 20 and (want == 0).sum() > 5
         assert np.all(np.abs(got - want) <= slack + 1e-3 * want)
+
+
+def test_decay_factor_ramp_is_the_steps_exact_integral():
+    """The same with the extinction ramping linearly across the step, sigma(x) proportional to
+    1 + r (x - 1/2) (|r| <= 2, clamped as documented): the source's weight sigma(x)
+    exp(-tau(x)) against exp(-beta (x - 1/2)), relative to the weight alone, by a 20000-point
+    midpoint rule; at r = 0 it is decay_factor."""
+    rng = np.random.default_rng(6)
+    n = 400
+    beta = rng.uniform(-6, 6, n)
+    tau = np.concatenate([rng.uniform(0, 8, n - 3), [0.0, 1e-7, 8.0]])
+    r = np.concatenate([rng.uniform(-2.5, 2.5, n - 3), [2.0, -2.0, 1.0]])
+    x = (np.arange(20000) + 0.5) / 20000
+    b, t, rr = np.clip(beta, -4, 4)[:, None], tau[:, None], np.clip(r, -2, 2)[:, None]
+    w = (1 + rr * (x - 0.5)) * np.exp(-t * (x + 0.5 * rr * (x * x - x)))
+    want = (w * np.exp(-b * (x - 0.5))).mean(axis=1) / w.mean(axis=1)
+    got = zscan.decay_factor_ramp(beta.astype(np.float32), tau.astype(np.float32),
+                                  r.astype(np.float32))
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=1e-4)
+    flat = zscan.decay_factor_ramp(beta.astype(np.float32), tau.astype(np.float32),
+                                   np.zeros(n, dtype=np.float32))
+    np.testing.assert_allclose(flat, zscan.decay_factor(beta.astype(np.float32),
+                                                        tau.astype(np.float32)), rtol=1e-4)

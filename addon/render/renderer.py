@@ -99,7 +99,10 @@ class _Settings:
         # the rate between neighbouring samples, _sample_object; what is left grows with the
         # step's optical depth: 0.4 at tolerance 1e-3 kept the dense slab of
         # tests/test_render_lighting.py within 0.5 % up to sigma 2000)
-        self.tau_step = 0.4 * math.sqrt(self.tol / 1e-3) if self.lit else None
+        # and never more than 2: across a step holding more, the light's decay is more than one
+        # exponential follows (a dense sphere lit from the side, tests/test_render_lighting.py,
+        # erred 12.5 % at tolerance 0.1 with 4 a step, 2.2 % with 2)
+        self.tau_step = min(0.4 * math.sqrt(self.tol / 1e-3), 2.0) if self.lit else None
 
     def object_step(self, obj):
         """World step along rays for one object, from the tolerance.
@@ -165,37 +168,6 @@ def _texture_max(obj):
         return 1.0
     lo_t, hi_t = obj.texture.value_range
     return (1.0 - lo_t) if obj.inverse else hi_t
-
-
-def _skin_depth(obj, n=20):
-    """How deep (world units) light entering a volume through its edge goes before it has met
-    an optical depth of 1, at the volume's largest extinction sigma_m (sigma0 x largest texture
-    factor): 1 / sigma_m behind a hard edge; through a soft edge's band, w wide in the world
-    (edge / |grad F|, the 90th percentile of |grad F| over the band: its thinner parts), where
-    the extinction ramps up linearly, sqrt(2 w / sigma_m) when that lies within the band, else
-    w / 2 + 1 / sigma_m.  The light's transmittance changes that fast across the volume's
-    terminator and its self-shadows' edges.  None where it cannot be estimated (no extinction,
-    an unbounded box, a band the n^3 probe points miss)."""
-    smax = obj.sigma0 * _texture_max(obj)
-    if not smax > 0:
-        return None
-    if obj.edge <= 0:
-        return 1.0 / smax
-    lo, hi = obj.box
-    if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
-        return None
-    g = [np.linspace(lo[k], hi[k], n) for k in range(3)]
-    p = np.stack(np.meshgrid(*g, indexing="ij"), axis=-1).reshape(-1, 3)
-    Fv = obj.F(p)
-    band = (Fv < 0) & (Fv > -obj.edge)
-    if band.sum() < 8:
-        return None
-    # world gradient: F(Minv x) has gradient Minv^T grad F (rows: grad F @ Minv)
-    grad = np.linalg.norm(obj.gradient(p[band]) @ obj.Minv[:3, :3], axis=1)
-    w = obj.edge / max(float(np.percentile(grad, 90)), 1e-300)
-    if smax * w >= 2.0:
-        return math.sqrt(2.0 * w / smax)
-    return 0.5 * w + 1.0 / smax
 
 
 def _shadow_feature(volumes):
@@ -452,13 +424,14 @@ class _Renderer:
         self.rig = LightRig(lights, dens, box, q,
                             opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
                             cancel=stop, span=_medium_span(self.cscene.objects))
-        skins = [] if self.cscene.surfaces or any(o.texture is not None for o in self.volumes) \
-            else [d for d in map(_skin_depth, self.volumes) if d is not None]
-        if skins and min(skins) < 2.0 * self.rig.h_across:
-            # a medium whose light enters it within less than two grid cells (its skin depth):
-            # its terminator and its self-shadows' edges are sharper than the grid resolves.
-            # Every medium integrates exactly along lines, so the sun's lookups the light's
-            # silhouette crosses are replaced by the optical depth along their shadow rays
+        if (self.volumes and not self.cscene.surfaces
+                and all(o.texture is None for o in self.volumes)
+                and max(o.sigma0 for o in self.volumes) * self.rig.h_along >= 1.0):
+            # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
+            # more along the light): its terminator and its self-shadows' edges are sharper
+            # than the grid resolves.  Every medium integrates exactly along lines, so the
+            # sun's lookups the light's silhouette crosses take the optical depth along their
+            # shadow rays
             vols = self.volumes
 
             def exact(points, dirs, dist):
@@ -1222,6 +1195,7 @@ class _Renderer:
         m, C = ts.shape
         f32 = np.float32
         s = np.ones((m, C), dtype=f32)
+        ramp = None
         tl = ts                      # where the light and the texture are sampled
         span_in = None               # the fraction of each step the medium spans (hard edges)
         part = np.nonzero(~full)[0]
@@ -1236,6 +1210,13 @@ class _Renderer:
                 if C > 2:
                     self._refine_soft_edge(obj, rc, pr, tm, bnd[part], sp, ctx, Fb, misfit)
                 s[part] = sp
+                # the soft factor's change across each step relative to its mean: the
+                # extinction ramps up across the steps of a band, which weights the light
+                # toward the step's far end (the light's decay across the step, below)
+                sb = np.clip(Fb * f32(-1.0 / obj.edge), f32(0.0), f32(1.0))
+                ramp = np.zeros((m, C), dtype=f32)
+                with np.errstate(divide="ignore", invalid="ignore"):
+                    ramp[part] = np.where(sp > f32(1e-6), (sb[:, 1:] - sb[:, :-1]) / sp, f32(0.0))
             else:
                 # hard edge: the inside part of every step, found as in the exact Z-scan (interval
                 # refinement along the ray, bracketed roots), so that inside stretches shorter
@@ -1318,7 +1299,10 @@ class _Renderer:
                     with np.errstate(divide="ignore", invalid="ignore"):
                         r2 = np.log(q[li2, lc2] / q2) / half
                     rate[li2, lc2] = np.where(np.isfinite(r2), r2, 0.0)
-                Sn *= zscan.decay_factor(rate * Lin, tau[need])[..., None]
+                if ramp is not None:
+                    Sn *= zscan.decay_factor_ramp(rate * Lin, tau[need], ramp[need])[..., None]
+                else:
+                    Sn *= zscan.decay_factor(rate * Lin, tau[need])[..., None]
                 S[need] = Sn
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):

@@ -85,6 +85,27 @@ def decay_factor(beta, tau):
     return _sinhc(f32(0.5) * (tau + beta)) / _sinhc(f32(0.5) * tau)
 
 
+_GL_X, _GL_W = np.polynomial.legendre.leggauss(8)
+_GL_X = (0.5 * (_GL_X + 1.0)).astype(np.float32)
+_GL_W = (0.5 * _GL_W).astype(np.float32)
+
+
+def decay_factor_ramp(beta, tau, ramp):
+    """decay_factor for a step whose extinction ramps linearly across it, sigma(x) = sigma_mean
+    (1 + ramp (x - 1/2)) (|ramp| <= 2): the source's exact weight sigma(x) exp(-tau(x)) against
+    exp(-beta (x - 1/2)), relative to its weight alone (8-point Gauss-Legendre: 1e-4 relative up
+    to tau 8, float32)."""
+    f32 = np.float32
+    beta = np.clip(np.asarray(beta, dtype=f32), f32(-4.0), f32(4.0))[..., None]
+    tau = np.asarray(tau, dtype=f32)[..., None]
+    r = np.clip(np.asarray(ramp, dtype=f32), f32(-2.0), f32(2.0))[..., None]
+    x = _GL_X
+    w = (f32(1.0) + r * (x - f32(0.5))) * np.exp(-tau * (x + f32(0.5) * r * (x * x - x)))
+    num = (w * np.exp(-beta * (x - f32(0.5)))) @ _GL_W
+    den = w @ _GL_W
+    return num / np.maximum(den, f32(1e-30))
+
+
 def _quadratic_roots(a, b, c):
     """(discriminant, smaller root, larger root) of a u^2 + b u + c (arrays; the roots are
     meaningless where the discriminant is negative or a = 0), without cancellation:
