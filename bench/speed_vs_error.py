@@ -387,9 +387,13 @@ def main(argv=None):
         for f in cfg["densities"]:
             sc = scenes.dense(f, W, H, tolerance=tol)
             secs, res, nr = timed_render(sc, cfg["runs"], cfg["slow"])
+            ref, _, _ = reference(f"dense{f:g}", lambda w, h, f=f, **kw: scenes.dense(f, w, h, **kw),
+                                  (W, H), cfg["ref_tol"], cfg["ref_max_step"])
             rows.append(dict(factor=f, sigma0=4.0 * f, secs=secs, samples=int(res.stats["samples"]),
-                             terminated=int(res.stats.get("terminated_rays", 0))))
-            log(f"   density x{f}: {secs:.3f} s")
+                             terminated=int(res.stats.get("terminated_rays", 0)),
+                             err=err_metric(res.rgba, ref),
+                             exact=int(res.stats.get("exact_shadow_rays", 0))))
+            log(f"   density x{f}: {secs:.3f} s err {rows[-1]['err']:.5f}")
         scal["density"] = rows
         mw, mh = cfg["mem_res"]
         log(f"== memory {mw}x{mh} (subprocess)")
@@ -451,6 +455,11 @@ def _targets(data, cfg):
         out.append((f"dense (σ0 ×{dense['factor']:g}) no slower than thin (σ0 ×{thin['factor']:g})",
                     f"{dense['secs']:.3f} s vs {thin['secs']:.3f} s (pass = within 5% timing noise)",
                     dense["secs"] <= thin["secs"] * 1.05))
+        if all("err" in r for r in rows):
+            worst = max(rows, key=lambda r: r["err"])
+            out.append(("every density within its tolerance (0.01)",
+                        f"worst σ0 ×{worst['factor']:g}: {100 * worst['err']:.2f}%",
+                        worst["err"] <= 0.01))
     for key in ("memory", "memory_threads"):
         m = sc.get(key)
         if m and "peak_kb" in m:
@@ -589,10 +598,12 @@ def write_report(data, a, cfg, suffix):
         for r in sc["perturbations"]:
             L.append(f"| {r['n']} | {r['secs']:.3f} | {r['samples']} | {r['pruned']} | {r['covered']} |")
         L.append(f"\nDensity (target cloud, σ0 = 4 × factor, {W}x{H}):\n")
-        L.append("| factor | σ0 | seconds | samples | rays terminated early |")
-        L.append("|---|---|---|---|---|")
+        L.append("| factor | σ0 | seconds | error | samples | rays terminated early | exact shadow rays |")
+        L.append("|---|---|---|---|---|---|---|")
         for r in sc["density"]:
-            L.append(f"| {r['factor']:g} | {r['sigma0']:g} | {r['secs']:.3f} | {r['samples']} | {r['terminated']} |")
+            e = f"{100 * r['err']:.2f}%" if "err" in r else "—"
+            L.append(f"| {r['factor']:g} | {r['sigma0']:g} | {r['secs']:.3f} | {e} | {r['samples']} | "
+                     f"{r['terminated']} | {r.get('exact', '—')} |")
         for key in ("memory", "memory_threads"):
             m = sc.get(key)
             if m is None:
