@@ -1195,7 +1195,7 @@ class _Renderer:
         m, C = ts.shape
         f32 = np.float32
         s = np.ones((m, C), dtype=f32)
-        ramp = None
+        band = None
         tl = ts                      # where the light and the texture are sampled
         span_in = None               # the fraction of each step the medium spans (hard edges)
         part = np.nonzero(~full)[0]
@@ -1210,13 +1210,7 @@ class _Renderer:
                 if C > 2:
                     self._refine_soft_edge(obj, rc, pr, tm, bnd[part], sp, ctx, Fb, misfit)
                 s[part] = sp
-                # the soft factor's change across each step relative to its mean: the
-                # extinction ramps up across the steps of a band, which weights the light
-                # toward the step's far end (the light's decay across the step, below)
-                sb = np.clip(Fb * f32(-1.0 / obj.edge), f32(0.0), f32(1.0))
-                ramp = np.zeros((m, C), dtype=f32)
-                with np.errstate(divide="ignore", invalid="ignore"):
-                    ramp[part] = np.where(sp > f32(1e-6), (sb[:, 1:] - sb[:, :-1]) / sp, f32(0.0))
+                band = (part, Fb, sp)       # for the extinction's ramp across steps (below)
             else:
                 # hard edge: the inside part of every step, found as in the exact Z-scan (interval
                 # refinement along the ray, bracketed roots), so that inside stretches shorter
@@ -1299,10 +1293,27 @@ class _Renderer:
                     with np.errstate(divide="ignore", invalid="ignore"):
                         r2 = np.log(q[li2, lc2] / q2) / half
                     rate[li2, lc2] = np.where(np.isfinite(r2), r2, 0.0)
-                if ramp is not None:
-                    Sn *= zscan.decay_factor_ramp(rate * Lin, tau[need], ramp[need])[..., None]
-                else:
-                    Sn *= zscan.decay_factor(rate * Lin, tau[need])[..., None]
+                beta, tn_ = rate * Lin, tau[need]
+                fac = zscan.decay_factor(beta, tn_)
+                if band is not None:
+                    # in a soft edge's band the extinction ramps across a step (the soft factor
+                    # at its ends against its mean), which weights the light toward the step's
+                    # far end: where the ramp is more than 5 % of the mean, the decay against
+                    # the ramp's own weight
+                    bp, Fbp, spp = band
+                    at = np.full(m, -1, dtype=np.int64)
+                    at[bp] = np.arange(len(bp))
+                    qi = at[need]
+                    ri = np.nonzero(qi >= 0)[0]
+                    sb = np.clip(Fbp[qi[ri]] * f32(-1.0 / obj.edge), f32(0.0), f32(1.0))
+                    with np.errstate(divide="ignore", invalid="ignore"):
+                        rr = np.where(spp[qi[ri]] > f32(1e-6),
+                                      (sb[:, 1:] - sb[:, :-1]) / spp[qi[ri]], f32(0.0))
+                    a_, c_ = np.nonzero(np.abs(rr) > f32(0.05))
+                    if len(a_):
+                        fac[ri[a_], c_] = zscan.decay_factor_ramp(beta[ri[a_], c_], tn_[ri[a_], c_],
+                                                                  rr[a_, c_])
+                Sn *= fac[..., None]
                 S[need] = Sn
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
