@@ -99,10 +99,13 @@ class _Settings:
         # the rate between neighbouring samples, _sample_object; what is left grows with the
         # step's optical depth: 0.4 at tolerance 1e-3 kept the dense slab of
         # tests/test_render_lighting.py within 0.5 % up to sigma 2000)
-        # and never more than 2: across a step holding more, the light's decay is more than one
-        # exponential follows (a dense sphere lit from the side, tests/test_render_lighting.py,
-        # erred 12.5 % at tolerance 0.1 with 4 a step, 2.2 % with 2)
-        self.tau_step = min(0.4 * math.sqrt(self.tol / 1e-3), 2.0) if self.lit else None
+        # and at most 2 up to tolerance 0.1 (growing as sqrt(tol / 0.1) beyond): across a step
+        # holding more, the light's decay is more than one exponential follows (a dense sphere
+        # lit from the side, tests/test_render_lighting.py, erred 12.5 % at tolerance 0.1 with
+        # 4 a step, 2.2 % with 2); at the loosest tolerances the cap would only cost (it made
+        # the sigma0 4 target 1.46x slower at tolerance 0.5, its error 2.6 % of the 50 % allowed)
+        self.tau_step = (min(0.4 * math.sqrt(self.tol / 1e-3),
+                             2.0 * math.sqrt(max(self.tol, 0.1) / 0.1)) if self.lit else None)
 
     def object_step(self, obj):
         """World step along rays for one object, from the tolerance.
