@@ -784,8 +784,8 @@ class LightRig:
         a, b, c = (float(ms.get(k, 0.5)) for k in ("a", "b", "c"))
         self.octaves = [(a ** k, b ** k, c ** k) for k in range(max(n_oct, 1))]
         self.max_nodes = float(q.get("light_grid_nodes", 6e6))
-        # the dense target cloud (sigma 200) at render tolerance 0.01 (light 0.1): error 1.43 %
-        # with the grid alone, 0.40 % at 0.05, 0.31 % at 0.02 (bench/results, docs/lighting.md)
+        # the dense target cloud (sigma0 200) at render tolerance 0.01 (light 0.1): 1.5 % off
+        # its reference with the grid alone, 0.4 % at 0.05, 0.3 % at 0.02 (docs/lighting.md)
         self.exact_spread = float(np.clip(0.5 * float(q.get("light_tolerance", q.get("tolerance", 0.01))),
                                           0.01, 0.2))
         self.fine_dtau = entry_threshold(float(q.get("light_tolerance", q.get("tolerance", 0.01))))
