@@ -18,6 +18,20 @@ def look_at(pos, at, up=(0, 0, 1)):
     return M.tolist()
 
 
+def untextured_cumulus(**material):
+    """examples/cumulus.json (a scene dict, not validated) with its cloud cut down to issue 5's
+    untextured cumulus: the base and its first 12 bulges, no texture, material updated."""
+    import json
+    import os
+    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
+    with open(os.path.join(root, "examples", "cumulus.json")) as f:
+        data = json.load(f)
+    obj = data["objects"][0]
+    obj["perturbations"] = [p for p in obj["perturbations"] if p["amplitude"] < 0][:12]
+    obj["material"].update(texture=None, **material)
+    return data
+
+
 def trs(t=(0, 0, 0), rot_axis=(0, 0, 1), angle=0.0, scale=(1, 1, 1)):
     """4x4 object matrix: translation t, rotation by angle about rot_axis, then scale."""
     a = np.asarray(rot_axis, float)

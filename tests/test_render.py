@@ -489,20 +489,14 @@ def test_a_dense_cloud_takes_no_more_samples_than_a_thin_one():
     demanding user's expectation, issue 5).  Where a cell's extinction bound caps the step, the
     ray used to creep through the air in front of the medium in passes of steps sized for the
     medium: 1.54x the thin cloud's samples, a fifth of them in air.  Allowed: 1.15x."""
-    import copy
     import os
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    base = os.path.join(root, "examples")
-    data = sc.load(os.path.join(base, "cumulus.json"))
-    obj = data["objects"][0]
-    obj["perturbations"] = [p for p in obj["perturbations"] if p["amplitude"] < 0][:12]
-    obj["material"].update(texture=None, edge=0.25)
-    data["camera"]["width"], data["camera"]["height"] = 96, 54
-    data["render"].update(tolerance=0.01, multiple_scattering=None)
+    from reference import untextured_cumulus
+    base = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
     stats = {}
     for density in (4.0, 200.0):
-        d = copy.deepcopy(data)
-        d["objects"][0]["material"]["density"] = density
+        d = untextured_cumulus(edge=0.25, density=density)
+        d["camera"]["width"], d["camera"]["height"] = 96, 54
+        d["render"].update(tolerance=0.01, multiple_scattering=None)
         stats[density] = render_scene(sc.validate(d, base_dir=base), base_dir=base).stats
     assert stats[200.0]["terminated_rays"] > 2 * stats[4.0]["terminated_rays"]
     assert stats[200.0]["samples"] <= 1.15 * stats[4.0]["samples"]

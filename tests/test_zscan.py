@@ -55,15 +55,11 @@ def test_ray_polynomials_of_many_perturbations_are_F_along_the_ray():
 
 
 def _demo_volume(density, edge, bounds):
-    """The demo cumulus's base and its bulges (no texture), optionally clipped by a box."""
-    import json
-    import os
+    """The untextured cumulus (reference.untextured_cumulus), optionally clipped by a box."""
     from fclouds import scene as sc
-    root = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
-    data = json.load(open(os.path.join(root, "examples", "cumulus.json")))
+    from reference import untextured_cumulus
+    data = untextured_cumulus(density=density, edge=edge)
     obj = data["objects"][0]
-    obj["perturbations"] = [p for p in obj["perturbations"] if p["amplitude"] < 0][:12]
-    obj["material"].update(texture=None, density=density, edge=edge)
     if bounds:
         obj["bounds"] = {"min": [-3, -3, -0.45], "max": [3, 3, 3]}
     return sc.validate({"format": "functional-clouds", "version": 1, "camera": data["camera"],

@@ -766,11 +766,6 @@ class LightRig:
     #: along those segments without the grid's interpolation (the renderer sets it where it can
     #: integrate every medium along lines: zscan.line_optical_depth); None: grids only
     exact = None
-    #: a sun lookup whose four columns' transmittances differ by more than this at its depth
-    #: (the light's silhouette, a terminator or a shadow's edge crosses its cell) takes the
-    #: exact optical depth, when there is one (``exact``): half the light tolerance, within
-    #: [0.01, 0.2] (set in __init__)
-    exact_spread = 0.05
 
     def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None,
                  span=None):
@@ -784,11 +779,15 @@ class LightRig:
         a, b, c = (float(ms.get(k, 0.5)) for k in ("a", "b", "c"))
         self.octaves = [(a ** k, b ** k, c ** k) for k in range(max(n_oct, 1))]
         self.max_nodes = float(q.get("light_grid_nodes", 6e6))
-        # the dense target cloud (sigma0 200) at render tolerance 0.01 (light 0.1): 1.5 % off
-        # its reference with the grid alone, 0.4 % at 0.05, 0.3 % at 0.02 (docs/lighting.md)
-        self.exact_spread = float(np.clip(0.5 * float(q.get("light_tolerance", q.get("tolerance", 0.01))),
-                                          0.01, 0.2))
-        self.fine_dtau = entry_threshold(float(q.get("light_tolerance", q.get("tolerance", 0.01))))
+        tol_l = float(q.get("light_tolerance", q.get("tolerance", 0.01)))
+        # a sun lookup whose four columns' transmittances differ by more than this at its depth
+        # (the light's silhouette, a terminator or a shadow's edge crosses its cell) takes the
+        # exact optical depth, when there is one (``exact``): half the light tolerance, within
+        # [0.01, 0.2].  The dense target cloud (sigma0 200) at render tolerance 0.01 (light
+        # 0.1): 1.5 % off its reference with the grid alone, 0.4 % at 0.05, 0.3 % at 0.02
+        # (docs/lighting.md)
+        self.exact_spread = float(np.clip(0.5 * tol_l, 0.01, 0.2))
+        self.fine_dtau = entry_threshold(tol_l)
         self.has_volume = bounds_world is not None and density is not None
         if self.has_volume:
             lo, hi = (np.asarray(x, dtype=np.float64) for x in bounds_world)
