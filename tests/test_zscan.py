@@ -52,6 +52,19 @@ def test_ray_polynomials_of_many_perturbations_are_F_along_the_ray():
     empty = rc.empty32(r, u0, u1)
     assert empty.any() and not empty.all()
     assert np.all(fs[empty] > 0)
+    # piece by piece (8 pieces of each span, some of zero length, as the capped steps use
+    # them): each piece's lower bound holds F at 41 points of that piece, and is at least as
+    # tight as the whole span's
+    C = 8
+    edges = u0[:, None] + (u1 - u0)[:, None] * np.sort(rng.uniform(0, 1, (900, C + 1)), axis=1)
+    edges[::5, 6:] = edges[::5, 6:7]
+    plo = rc.piece_lower_bounds(r, edges)
+    assert plo.shape == (900, C)
+    ue = edges[:, :-1, None] + (edges[:, 1:] - edges[:, :-1])[..., None] * s
+    fp = rc.value(r, ue.reshape(900, -1)).reshape(900, C, len(s))
+    assert np.all(plo[..., None] <= fp + 1e-9 * scale)
+    assert np.all(plo >= lo[:, None] - 1e-9 * scale)
+    assert np.mean(plo > lo[:, None] + 1e-6 * scale) > 0.5
 
 
 def _demo_volume(density, edge, bounds):

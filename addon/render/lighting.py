@@ -245,9 +245,14 @@ class _Grid:
         tab = F["table"]
 
         def weights(ii):
-            tx_, ty_ = tx[S[ii]][:, None], ty[S[ii]][:, None]
-            return np.concatenate([(one - tx_) * (one - ty_), (one - tx_) * ty_, tx_ * (one - ty_),
-                                   tx_ * ty_], axis=1) * F["qmask"][q[ii]]
+            tx_, ty_ = tx[S[ii]], ty[S[ii]]
+            w = np.take(F["qmask"], q[ii], axis=0)
+            ux, uy = one - tx_, one - ty_
+            w[:, 0] *= ux * uy
+            w[:, 1] *= ux * ty_
+            w[:, 2] *= tx_ * uy
+            w[:, 3] *= tx_ * ty_
+            return w
 
         # the cell's bounds on the interpolated entry and on the deepest table end decide most
         # points without interpolating the entry: before it, the columns hold at most what they
@@ -273,7 +278,7 @@ class _Grid:
         tys = ty[S][:, None]
         P = F["qpacked"][q]                                  # (n, 4, 4): e, eii, ejj, dk per corner
         e = P[..., 0]
-        wsum = np.maximum(w.sum(axis=1), f32(1e-30))
+        wsum = np.maximum((w[:, 0] + w[:, 1]) + (w[:, 2] + w[:, 3]), f32(1e-30))
         cx = f32(0.5) * txs[:, 0] * (one - txs[:, 0])
         cy = f32(0.5) * tys[:, 0] * (one - tys[:, 0])
         ebar = (np.einsum("nc,nc->n", w, e) - cx * np.einsum("nc,nc->n", w, P[..., 1])
@@ -292,7 +297,8 @@ class _Grid:
         if len(wi) == 0:
             return
         m = F["qmask"][q[wi]] > 0
-        S, w, j, e, d, cell = S[wi], w[wi], j[wi], e[wi], d[wi][:, None], cell[S][wi]
+        S, w, j, e, d = S[wi], w[wi], j[wi], e[wi], d[wi][:, None]
+        cell = cell[S]
         x = d / dk[wi]
         xm = np.clip(x, f32(0.0), f32(M - 1e-3))
         k = xm.astype(np.int32)
@@ -311,7 +317,9 @@ class _Grid:
             # the columns read at the same depth below their own entries (a corner without
             # medium: transmittance 1)
             T = np.where(m, np.exp(-tau), f32(1.0))
-            spread[S] = T.max(axis=1) - T.min(axis=1)
+            c0, c1, c2, c3 = T.T              # column by column (reductions over 4 are slow)
+            spread[S] = (np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
+                         - np.minimum(np.minimum(c0, c1), np.minimum(c2, c3)))
 
     def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is

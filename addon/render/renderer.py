@@ -976,11 +976,10 @@ class _Renderer:
                     if len(sel) == 0:
                         continue
                     o, rc = self.cscene.objects[oi], coeffs[oi]
-                    rr = np.repeat(rows[cb[sel]], C)
-                    tm = rc.tm[rr]
-                    Flo, _ = rc.bounds(rr, pe[sel, :-1].ravel() - tm, pe[sel, 1:].ravel() - tm)
+                    rr = rows[cb[sel]]
+                    Flo = rc.piece_lower_bounds(rr, pe[sel] - rc.tm[rr][:, None])
                     s_hi = (Flo <= 0).astype(float) if o.edge <= 0 else np.clip(-Flo / o.edge, 0.0, 1.0)
-                    sig_p[sel] += (o.sigma0 * tmaxes[k] * s_hi).reshape(len(sel), C)
+                    sig_p[sel] += o.sigma0 * tmaxes[k] * s_hi
                 sig_p[pe[:, 1:] <= pe[:, :-1]] = 0.0      # pieces past the interval's end
                 held = sig_p > 0
                 k0 = np.argmax(held, axis=1)

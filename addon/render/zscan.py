@@ -470,6 +470,56 @@ class RayCoefficients:
         return lo, hi
 
 
+    def piece_lower_bounds(self, r, edges):
+        """Conservative lower bound of F over each piece [edges[:, j], edges[:, j+1]] of rows r
+        (edges (m, C+1), nondecreasing): what `bounds` gives piece by piece, the lower side
+        only, each quadric evaluated once at each edge (neighbouring pieces share it) and its
+        vertex placed in the one piece that holds it.  A term f max(q, 0)^3 is smallest where
+        s q is (s the sign of f): at a piece's ends or at the vertex of s q when s q is convex."""
+        m, n1 = edges.shape
+        out = np.empty((m, n1 - 1))
+        for sl, w in self.groups(r, n1):
+            rr, ue = r[sl], edges[sl]
+            bc = np.take(self.base, rr, axis=0)
+            out[sl] = self._piece_min(bc[:, 0], bc[:, 1], bc[:, 2], ue)
+            if w:
+                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(False, w))
+                s = np.where(amp < 0, -1.0, 1.0)
+                g = self._piece_min(s * A, s * B, s * C, ue)        # (m, C, w)
+                np.multiply(g, s[:, None, :], out=g)                # back to q: min or max
+                np.maximum(g, 0.0, out=g)
+                out[sl] += np.einsum("mjk,mjk->mj", g * g * g,
+                                     np.broadcast_to(amp[:, None, :], g.shape))
+        return out
+
+    @staticmethod
+    def _piece_min(a, b, c, ue):
+        """Minimum of a u^2 + b u + c over each piece of ue (m, C+1); a, b, c (m,) or (m, k),
+        the result (m, C) or (m, C, k)."""
+        wide = a.ndim == 2
+        u = ue[..., None] if wide else ue
+        A, B, Cc = (x[:, None] for x in (a, b, c))
+        v = (A * u + B) * u + Cc
+        lo = np.minimum(v[:, :-1], v[:, 1:])
+        # a convex quadratic's vertex, in the piece that holds it (strictly inside: at an edge
+        # the edge's value is the vertex's)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            us = np.where(a > 0, -b / (2 * a), np.nan)
+        j = (u < us[:, None]).sum(axis=1) - 1        # the piece whose start is below it
+        ok = (j >= 0) & (j < ue.shape[1] - 1) & (a > 0)
+        if np.any(ok):
+            i = np.nonzero(ok)
+            vs = c[i] - b[i] * b[i] / (4 * a[i])
+            ji = j[i]
+            if wide:
+                hit = us[i] < ue[i[0], ji + 1]
+                idx = (i[0][hit], ji[hit], i[1][hit])
+            else:
+                hit = us[i] < ue[i[0], ji + 1]
+                idx = (i[0][hit], ji[hit])
+            lo[idx] = np.minimum(lo[idx], vs[hit])
+        return lo
+
     def slope_bounds(self, r, u0, u1):
         """Conservative range of dF/du over [u0, u1] on rays r: F' = 2 a u + b +
         sum_k 3 f_k max(q_k, 0)^2 q_k'(u), each factor bounded exactly (q_k' is linear)."""
@@ -675,11 +725,10 @@ def line_optical_depth(obj, origins, dirs, dist, steps=8):
     a, b = a[rows], b[rows]
     tm = rc.tm[rows]
     if obj.edge > 0:
-        x = np.arange(steps + 1) / steps
-        bnd = a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None]
-        Fb = rc.value(rows, bnd)
-        Fm = rc.value(rows, 0.5 * (bnd[:, :-1] + bnd[:, 1:]))
-        s = softedge.step_mean(Fb[:, :-1], Fm, Fb[:, 1:], obj.edge).astype(np.float64)
+        # the steps' ends and midpoints in one evaluation of F (even and odd columns)
+        x = np.arange(2 * steps + 1) / (2 * steps)
+        Fx = rc.value(rows, a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None])
+        s = softedge.step_mean(Fx[:, 0:-1:2], Fx[:, 1::2], Fx[:, 2::2], obj.edge).astype(np.float64)
         out[rows] = obj.sigma0 * (b - a) / steps * s.sum(axis=1)
     else:
         stats = {"interval_evals": 0, "samples": 0}
