@@ -141,6 +141,41 @@ def _chord(a, b, c):
     return lo, hi
 
 
+#: up to this many perturbation slots, F's sum over them runs slot by slot on (rows, points)
+#: arrays; wider, as one broadcast (rows, points, slots) product (measured here on 20000 x 9
+#: points: slot by slot 2.8x faster at 3 slots, 1.6x at 12, 1.2-1.5x at 16, even at 32)
+SLOT_LOOP_MAX = 16
+
+
+def _add_perturbations(v, u, A, B, C, amp):
+    """v += sum_k amp_k max(A_k u^2 + B_k u + C_k, 0)^3 in place: u and v (m,) or (m, P), the
+    coefficients (m, w), one row per row of u."""
+    w = A.shape[1]
+    col = (lambda x, k: x[:, k]) if u.ndim == 1 else (lambda x, k: x[:, k:k + 1])  # noqa: E731
+    if w <= SLOT_LOOP_MAX:
+        q = np.empty_like(v)
+        t = np.empty_like(v)
+        zero = v.dtype.type(0.0)
+        for k in range(w):
+            np.multiply(col(A, k), u, out=q)
+            q += col(B, k)
+            q *= u
+            q += col(C, k)
+            np.maximum(q, zero, out=q)
+            np.multiply(q, q, out=t)
+            t *= q
+            t *= col(amp, k)
+            v += t
+        return
+    if u.ndim == 2:
+        A, B, C, amp = A[:, None], B[:, None], C[:, None], amp[:, None]
+    uc = u[..., None]
+    q = (A * uc + B) * uc + C
+    np.maximum(q, 0.0, out=q)
+    q *= q * q
+    v += np.einsum("...k,...k->...", q, np.broadcast_to(amp, q.shape))
+
+
 class RayCoefficients:
     """Polynomial coefficients of one object's quadrics along a batch of rays.
 
@@ -389,13 +424,8 @@ class RayCoefficients:
                 bc = bc[:, None, :]
             v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
             if w:
-                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(False, w))
-                if uu.ndim == 2:
-                    A, B, C, amp = A[:, None], B[:, None], C[:, None], amp[:, None]
-                uc = uu[..., None]
-                q = (A * uc + B) * uc + C
-                np.maximum(q, 0.0, out=q)
-                v = v + np.einsum("...k,...k->...", q * q * q, amp)
+                _add_perturbations(v, uu, *(np.take(x, rr, axis=0)
+                                            for x in self._narrow(False, w)))
             out[sl] = v
         return out
 
@@ -409,12 +439,8 @@ class RayCoefficients:
             bc = np.take(self._f32[0], rr, axis=0)[:, None, :]
             v = (bc[..., 0] * uu + bc[..., 1]) * uu + bc[..., 2]
             if w:
-                A, B, C, amp = (np.take(x, rr, axis=0)[:, None] for x in self._narrow(True, w))
-                uc = uu[..., None]
-                q = (A * uc + B) * uc + C
-                np.maximum(q, 0.0, out=q)
-                q *= q * q
-                v += np.einsum("mck,mck->mc", q, np.broadcast_to(amp, q.shape))
+                _add_perturbations(v, uu, *(np.take(x, rr, axis=0)
+                                            for x in self._narrow(True, w)))
             out[sl] = v
         return out
 
