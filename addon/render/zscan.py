@@ -495,7 +495,6 @@ class RayCoefficients:
             lo[sl], hi[sl] = l, h
         return lo, hi
 
-
     def piece_lower_bounds(self, r, edges):
         """Conservative lower bound of F over each piece [edges[:, j], edges[:, j+1]] of rows r
         (edges (m, C+1), nondecreasing): what `bounds` gives piece by piece, the lower side
@@ -537,12 +536,8 @@ class RayCoefficients:
             i = np.nonzero(ok)
             vs = c[i] - b[i] * b[i] / (4 * a[i])
             ji = j[i]
-            if wide:
-                hit = us[i] < ue[i[0], ji + 1]
-                idx = (i[0][hit], ji[hit], i[1][hit])
-            else:
-                hit = us[i] < ue[i[0], ji + 1]
-                idx = (i[0][hit], ji[hit])
+            hit = us[i] < ue[i[0], ji + 1]
+            idx = (i[0][hit], ji[hit]) + ((i[1][hit],) if wide else ())
             lo[idx] = np.minimum(lo[idx], vs[hit])
         return lo
 
