@@ -7,8 +7,8 @@
 2. The target cumulus at 320x180 rendered with one render thread, alone and as two processes
    side by side (the hardware's own scaling, no GIL between them).
 3. One render split between two worker processes (render.parallel = processes): the whole render
-   in one thread, each worker's half (renderer.run_shard) alone in this process, and the split
-   render's wall time.  What the halves add up to beyond the whole is the work each worker does
+   as one worker would run it alone (renderer.run_shard, one share of one), each worker's half
+   alone in this process, and the split render's wall time.  What the halves add up to beyond the whole is the work each worker does
    for the whole image (its light grids, scene set-up, the passes' fixed costs); the wall time
    beyond the slower half, the two workers slowing each other down and the messages.
 BLAS is kept on one thread, as during renders."""
@@ -101,18 +101,18 @@ def split_scaling(names=("target", "wispy"), tol=0.2, runs=9):
     from fclouds.renderer import _Renderer
     for name in names:
         sc = scenes.SCENES[name](320, 180, tolerance=tol, parallel="processes", threads=2)
-        one = dict(sc, render=dict(sc["render"], parallel="threads", threads=1))
         solo = dict(sc, render=dict(sc["render"], threads=1))
 
-        def half(k):
+        def share(k, n):
             # as a worker runs it (parallel._serve): the allocator keeping freed memory
             with reuse_freed_memory():
                 _Renderer(solo, scenes.BASE_DIR, None, None, 320, 180, None).run_shard(
-                    k, 2, lambda *a: None)
-        whole = _median_seconds(lambda: fclouds.render_scene(one, base_dir=scenes.BASE_DIR), runs)
-        halves = [_median_seconds(lambda k=k: half(k), runs) for k in (0, 1)]
+                    k, n, lambda *a: None)
+        # the whole as one share of one (the same steps as a half: grids, then cells, then rays)
+        whole = _median_seconds(lambda: share(0, 1), runs)
+        halves = [_median_seconds(lambda k=k: share(k, 2), runs) for k in (0, 1)]
         split = _median_seconds(lambda: fclouds.render_scene(sc, base_dir=scenes.BASE_DIR), runs)
-        print(f"{name} 320x180 tol {tol:g}, median of {runs}: whole in one thread {whole:.3f} s; "
+        print(f"{name} 320x180 tol {tol:g}, median of {runs}: whole as one share {whole:.3f} s; "
               f"halves alone {halves[0]:.3f} + {halves[1]:.3f} s "
               f"({sum(halves) / whole:.2f}x the whole); split in two processes {split:.3f} s "
               f"({split / max(halves):.2f}x the slower half)")
