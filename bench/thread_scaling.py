@@ -8,9 +8,11 @@
    side by side (the hardware's own scaling, no GIL between them).
 3. One render split between two worker processes (render.parallel = processes): the whole render
    as one worker would run it alone (renderer.run_shard, one share of one), each worker's half
-   alone in this process, and the split render's wall time.  What the halves add up to beyond the whole is the work each worker does
-   for the whole image (its light grids, scene set-up, the passes' fixed costs); the wall time
-   beyond the slower half, the two workers slowing each other down and the messages.
+   alone in this process, the split render's wall time, and the subdivision alone for the whole
+   and for a half.  What the halves add up to beyond the whole is the work each worker does for
+   the whole image (its light grids, scene set-up, the coarse cells spanning both workers' rows,
+   the passes' fixed costs); the wall time beyond the slower half, the two workers slowing each
+   other down and the messages.
 BLAS is kept on one thread, as during renders."""
 
 import os
@@ -112,10 +114,15 @@ def split_scaling(names=("target", "wispy"), tol=0.2, runs=9):
         whole = _median_seconds(lambda: share(0, 1), runs)
         halves = [_median_seconds(lambda k=k: share(k, 2), runs) for k in (0, 1)]
         split = _median_seconds(lambda: fclouds.render_scene(sc, base_dir=scenes.BASE_DIR), runs)
+        r = _Renderer(solo, scenes.BASE_DIR, None, None, 320, 180, None)
+        with reuse_freed_memory():
+            sub = [_median_seconds(lambda sh=sh: r._subdivide(share=sh), runs)
+                   for sh in (None, (0, 2))]
         print(f"{name} 320x180 tol {tol:g}, median of {runs}: whole as one share {whole:.3f} s; "
               f"halves alone {halves[0]:.3f} + {halves[1]:.3f} s "
               f"({sum(halves) / whole:.2f}x the whole); split in two processes {split:.3f} s "
-              f"({split / max(halves):.2f}x the slower half)")
+              f"({split / max(halves):.2f}x the slower half); of which the subdivision: "
+              f"whole {sub[0] * 1e3:.1f} ms, a half {sub[1] * 1e3:.1f} ms")
 
 
 if __name__ == "__main__":
