@@ -377,31 +377,38 @@ def _sphere_chord(o, d):
 
 _SIDE_SUN = np.array([0.94, 0.34, 0.0]) / np.linalg.norm([0.94, 0.34, 0.0])
 _SIDE = dict(edge=0.3, amb=0.2, E=3.0, albedo=0.9)
+_SIDE_LAMP = dict(position=(4.0, 1.5, 0.5), power=400.0)     # a point light to the side
 
 
-def _side_lit_sphere(sigma, tol):
+def _side_lit_sphere(sigma, tol, light="sun"):
     cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
            "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
     sph = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
            "material": {"type": "volume", "density": sigma, "edge": _SIDE["edge"],
                         "albedo": [_SIDE["albedo"]] * 3, "phase_g": 0.0}}
-    lights = [{"type": "sun", "direction": _SIDE_SUN.tolist(), "irradiance": _SIDE["E"]},
-              {"type": "ambient", "color": [_SIDE["amb"]] * 3}]
+    lamp = ({"type": "sun", "direction": _SIDE_SUN.tolist(), "irradiance": _SIDE["E"]}
+            if light == "sun" else
+            {"type": "point", "position": list(_SIDE_LAMP["position"]), "power": _SIDE_LAMP["power"]})
+    lights = [lamp, {"type": "ambient", "color": [_SIDE["amb"]] * 3}]
     return validate(make(cam, [sph], lights,
                          render={"tolerance": tol, "transmittance_epsilon": 1e-3}))
 
 
 @functools.lru_cache(maxsize=None)
-def _side_lit_sphere_truth(sigma):
+def _side_lit_sphere_truth(sigma, light="sun"):
     """Brute-force single scattering of _side_lit_sphere: midpoint steps of 0.002 along each
-    camera ray and along a shadow ray to the sun from every sample (steps of 0.001 agree to
-    1e-4 at sigma 200); per pixel radiance (grey)."""
+    camera ray and along a shadow ray from every sample to the sun (to where it leaves the
+    sphere) or to the point light (to where it leaves the sphere or reaches the light:
+    irradiance P / (4 pi d^2)); steps of 0.001 agree to 1e-4 at sigma 200, with either light.
+    Per pixel radiance (grey)."""
     edge, amb, E, albedo = (_SIDE[k] for k in ("edge", "amb", "E", "albedo"))
+    lamp = np.array(_SIDE_LAMP["position"])
+    intensity = _SIDE_LAMP["power"] / (4.0 * math.pi)
 
     def sig(p):
         return sigma * np.clip((1.0 - np.einsum("...j,...j->...", p, p)) / edge, 0.0, 1.0)
 
-    o, d, _ = pixel_rays(_side_lit_sphere(sigma, 0.01)["camera"])
+    o, d, _ = pixel_rays(_side_lit_sphere(sigma, 0.01, light)["camera"])
     t0, t1 = _sphere_chord(o, d)
     h = 0.002
     rad, tau = np.zeros(len(o)), np.zeros(len(o))
@@ -414,15 +421,32 @@ def _side_lit_sphere_truth(sigma):
         sg = sig(p)
         keep = sg > 0
         live, p, sg = live[keep], p[keep], sg[keep]
-        toward = -np.broadcast_to(_SIDE_SUN, p.shape)
-        _, t_exit = _sphere_chord(p, toward)
+        if light == "sun":
+            toward = -np.broadcast_to(_SIDE_SUN, p.shape)
+            _, t_exit = _sphere_chord(p, toward)
+            irradiance = E
+        else:
+            dist = np.linalg.norm(lamp - p, axis=1)
+            toward = (lamp - p) / dist[:, None]
+            t_exit = np.minimum(_sphere_chord(p, toward)[1], dist)
+            irradiance = intensity / dist ** 2
         ss = (np.arange(int(np.ceil(t_exit.max() / h))) + 0.5) * h
         q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
-        tau_sun = (sig(q) * (ss[None, :] < t_exit[:, None])).sum(axis=1) * h
-        S = E / (4.0 * math.pi) * np.exp(-tau_sun) + amb
+        tau_light = (sig(q) * (ss[None, :] < t_exit[:, None])).sum(axis=1) * h
+        S = irradiance / (4.0 * math.pi) * np.exp(-tau_light) + amb
         rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * albedo * S
         tau[live] += sg * h
     return rad
+
+
+def _side_lit_error(sigma, tol, light):
+    """The render's RGB error (RMSE over the mean) against _side_lit_sphere_truth."""
+    res = render_scene(_side_lit_sphere(sigma, tol, light))
+    assert res.stats["exact_shadow_rays"] > 0
+    truth = _side_lit_sphere_truth(sigma, light)
+    got = rgb_of(res)
+    assert truth.max() > 0.1 and (truth > 0).sum() > 300
+    return np.sqrt(np.mean((got - truth[:, None]) ** 2)) / truth.mean()
 
 
 @pytest.mark.parametrize("sigma,tol", [(200.0, 0.1), (200.0, 0.01), (20.0, 0.01), (20.0, 0.003)])
@@ -437,13 +461,16 @@ def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     weights the light toward the step's far end (zscan.decay_factor_ramp), and a step holding an
     optical depth of 4 (tolerance 0.1) lets the light decay faster than one exponential follows
     (at most 2 now)."""
-    res = render_scene(_side_lit_sphere(sigma, tol))
-    assert res.stats["exact_shadow_rays"] > 0
-    truth = _side_lit_sphere_truth(sigma)
-    got = rgb_of(res)
-    assert truth.max() > 0.1 and (truth > 0).sum() > 300
-    err = np.sqrt(np.mean((got - truth[:, None]) ** 2)) / truth.mean()
-    assert err <= tol
+    assert _side_lit_error(sigma, tol, "sun") <= tol
+
+
+@pytest.mark.parametrize("sigma,tol", [(200.0, 0.01), (200.0, 0.003), (20.0, 0.003)])
+def test_dense_sphere_lit_by_a_point_light_within_the_tolerance(sigma, tol):
+    """The same sphere lit from the side by a point light (4 units from its centre, power 400)
+    and the sky: within the render tolerance of brute force.  Before its shadow lookups took
+    exact optical depths where the light's silhouette crosses their cells (as the sun's do) it
+    erred 2.5 / 0.77 / 0.34 % at (200, 0.01) / (200, 0.003) / (20, 0.003)."""
+    assert _side_lit_error(sigma, tol, "point") <= tol
 
 
 # -------------------------------------------------------------------------------------------------

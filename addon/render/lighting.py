@@ -681,7 +681,8 @@ class PerspectiveGrid(_Grid):
         p = transform(np.asarray(points, dtype=np.float64) - self.L, self.R)
         return p
 
-    def optical_depth(self, points, p=None):
+    def optical_depth(self, points, p=None, spread=False):
+        """tau at points; with spread, also the lookups' spread (_Grid._lookup)."""
         p = self.local(points) if p is None else p
         d = p[:, 2]
         ok = d > 0
@@ -691,11 +692,16 @@ class PerspectiveGrid(_Grid):
         fi = (a - self.origin[0]) / self.h[0]
         fj = (b - self.origin[1]) / self.h[1]
         fk = (d - self.origin[2]) / self.h[2]
-        out = self._lookup(fi, fj, fk).astype(np.float64)
+        out = self._lookup(fi, fj, fk, spread=spread)
+        out, spr = out if spread else (out, None)
+        out = out.astype(np.float64)
         # outside the frustum's (a, b) range no volume lies between the point and the light
         nu, nv, _ = self.shape
         outside = (fi < 0) | (fi > nu - 1) | (fj < 0) | (fj > nv - 1) | ~ok
         out[outside] = 0.0
+        if spread:
+            spr[outside] = 0.0
+            return out, spr
         return out
 
 
@@ -746,18 +752,23 @@ class _PointShadow:
         gs = self.grids if self.faces is None else [f[2] for f in self.faces]
         return sum(int(np.prod(g.shape)) for g in gs)
 
-    def optical_depth(self, points):
+    def optical_depth(self, points, spread=False):
+        """tau at points; with spread, (tau, spread) as PerspectiveGrid.optical_depth."""
         if self.faces is None:
-            return self.grids[0].optical_depth(points)
+            return self.grids[0].optical_depth(points, spread=spread)
         q = np.asarray(points, dtype=np.float64) - self.L
         dom = np.argmax(np.abs(q), axis=1)
         sgn = np.sign(q[np.arange(len(q)), dom])
         out = np.zeros(len(q))
+        spr = np.zeros(len(q), dtype=np.float32) if spread else None
         for ax, sign, g in self.faces:
             m = (dom == ax) & (sgn == sign)
             if np.any(m):
-                out[m] = g.optical_depth(points[m])
-        return out
+                if spread:
+                    out[m], spr[m] = g.optical_depth(points[m], spread=True)
+                else:
+                    out[m] = g.optical_depth(points[m])
+        return (out, spr) if spread else out
 
 
 class LightRig:
@@ -905,8 +916,26 @@ class LightRig:
                     out.append(np.ones(len(points)))
         return out
 
-    def inscatter(self, points, ray_dirs, g=0.0, g2=0.0, blend=0.0):
-        """S (n,3) such that the volume source is j = emission + albedo * sigma * S."""
+    def _point_tau(self, e, points, dirs, dist, cache=None):
+        """Optical depth from points toward point light e (dirs: from the light to the points,
+        dist: how far): its shadow grids', the lookups whose columns' transmittances spread
+        by more than ``exact_spread`` along their shadow rays when ``exact`` is set (as for a
+        sun, inscatter_rays; cache counts them)."""
+        if e["shadow"] is None:
+            return np.zeros(len(points))
+        if self.exact is None:
+            return e["shadow"].optical_depth(points)
+        tau, spr = e["shadow"].optical_depth(points, spread=True)
+        ex = np.flatnonzero(spr > self.exact_spread)
+        if len(ex):
+            tau[ex] = self.exact(points[ex], -dirs[ex], dist[ex])
+            if cache is not None:
+                cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
+        return tau
+
+    def inscatter(self, points, ray_dirs, g=0.0, g2=0.0, blend=0.0, cache=None):
+        """S (n,3) such that the volume source is j = emission + albedo * sigma * S (cache: as
+        inscatter_rays', for its counts)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
         rd = np.broadcast_to(np.asarray(ray_dirs, dtype=np.float64).reshape(-1, 3), (n, 3))
@@ -927,9 +956,9 @@ class LightRig:
                     acc += kb * phase(cos, kc * g, kc * g2, blend) * T
                 S += acc[:, None] * e["E"]
             elif e["kind"] == "point":
-                dirs, inv, _ = self._point_geometry(e, points)
+                dirs, inv, dist = self._point_geometry(e, points)
                 cos = -np.einsum("ij,ij->i", rd, dirs)
-                tau = e["shadow"].optical_depth(points) if e["shadow"] is not None else np.zeros(n)
+                tau = self._point_tau(e, points, dirs, dist, cache)
                 acc = np.zeros(n)
                 for ka, kb, kc in self.octaves:
                     acc += kb * phase(cos, kc * g, kc * g2, blend) * np.exp(-ka * tau)
@@ -997,7 +1026,8 @@ class LightRig:
                 one.entries = [e]
                 one.ambient = np.zeros(3)
                 one._ao_grid = None
-                S += one.inscatter(pts, np.take(udirs, r, axis=0), g, g2, blend).astype(np.float32)
+                S += one.inscatter(pts, np.take(udirs, r, axis=0), g, g2, blend,
+                                   cache=cache).astype(np.float32)
         if self._ao_grid is not None:
             if pts is None:
                 pts = np.take(origins, r, axis=0) + t[:, None] * np.take(dirs, r, axis=0)
