@@ -378,9 +378,13 @@ def _sphere_chord(o, d):
 _SIDE_SUN = np.array([0.94, 0.34, 0.0]) / np.linalg.norm([0.94, 0.34, 0.0])
 _SIDE = dict(edge=0.3, amb=0.2, E=3.0, albedo=0.9)
 _SIDE_LAMP = dict(position=(4.0, 1.5, 0.5), power=400.0)     # a point light to the side
+# an opaque ball between the sun and the upper part of the sphere's lit side, outside the view
+# and outside the sphere's box
+_SIDE_BALL = dict(centre=(-2.25, -0.81, 0.55), radius=0.55)
 
 
-def _side_lit_sphere(sigma, tol, light="sun"):
+def _side_lit_sphere(sigma, tol, light="sun", ball=None):
+    """ball: the radius of _SIDE_BALL (None: no ball)."""
     cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
            "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
     sph = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
@@ -390,17 +394,21 @@ def _side_lit_sphere(sigma, tol, light="sun"):
             if light == "sun" else
             {"type": "point", "position": list(_SIDE_LAMP["position"]), "power": _SIDE_LAMP["power"]})
     lights = [lamp, {"type": "ambient", "color": [_SIDE["amb"]] * 3}]
-    return validate(make(cam, [sph], lights,
+    objs = [sph]
+    if ball:
+        objs.append({"primitive": {"type": "ellipsoid", "radii": [ball] * 3},
+                     "matrix_world": translate(_SIDE_BALL["centre"]), "material": flat([1, 1, 1])})
+    return validate(make(cam, objs, lights,
                          render={"tolerance": tol, "transmittance_epsilon": 1e-3}))
 
 
 @functools.lru_cache(maxsize=None)
-def _side_lit_sphere_truth(sigma, light="sun"):
+def _side_lit_sphere_truth(sigma, light="sun", ball=None):
     """Brute-force single scattering of _side_lit_sphere: midpoint steps of 0.002 along each
     camera ray and along a shadow ray from every sample to the sun (to where it leaves the
     sphere) or to the point light (to where it leaves the sphere or reaches the light:
-    irradiance P / (4 pi d^2)); steps of 0.001 agree to 1e-4 at sigma 200, with either light.
-    Per pixel radiance (grey)."""
+    irradiance P / (4 pi d^2)), no light where the shadow ray meets the ball (of radius ball); steps
+    of 0.001 agree to 1e-4 at sigma 200, with either light.  Per pixel radiance (grey)."""
     edge, amb, E, albedo = (_SIDE[k] for k in ("edge", "amb", "E", "albedo"))
     lamp = np.array(_SIDE_LAMP["position"])
     intensity = _SIDE_LAMP["power"] / (4.0 * math.pi)
@@ -433,20 +441,28 @@ def _side_lit_sphere_truth(sigma, light="sun"):
         ss = (np.arange(int(np.ceil(t_exit.max() / h))) + 0.5) * h
         q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
         tau_light = (sig(q) * (ss[None, :] < t_exit[:, None])).sum(axis=1) * h
-        S = irradiance / (4.0 * math.pi) * np.exp(-tau_light) + amb
+        T = np.exp(-tau_light)
+        if ball:
+            bc = np.array(_SIDE_BALL["centre"])
+            t_in, t_out = _sphere_chord((p - bc) / ball, toward)     # in the ball's units
+            reach = np.inf if light == "sun" else dist / ball
+            T[np.isfinite(t_in) & (t_out > 0) & (t_in < reach)] = 0.0
+        S = irradiance / (4.0 * math.pi) * T + amb
         rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * albedo * S
         tau[live] += sg * h
     return rad
 
 
-def _side_lit_error(sigma, tol, light):
-    """The render's RGB error (RMSE over the mean) against _side_lit_sphere_truth."""
-    res = render_scene(_side_lit_sphere(sigma, tol, light))
+def _side_lit_error(sigma, tol, light, ball=None, skip=None):
+    """The render's RGB error (RMSE over the mean, the pixels of mask skip left out) against
+    _side_lit_sphere_truth."""
+    res = render_scene(_side_lit_sphere(sigma, tol, light, ball))
     assert res.stats["exact_shadow_rays"] > 0
-    truth = _side_lit_sphere_truth(sigma, light)
+    truth = _side_lit_sphere_truth(sigma, light, ball)
     got = rgb_of(res)
     assert truth.max() > 0.1 and (truth > 0).sum() > 300
-    return np.sqrt(np.mean((got - truth[:, None]) ** 2)) / truth.mean()
+    keep = np.ones(len(truth), dtype=bool) if skip is None else ~skip
+    return np.sqrt(np.mean((got[keep] - truth[keep, None]) ** 2)) / truth.mean()
 
 
 @pytest.mark.parametrize("sigma,tol", [(200.0, 0.1), (200.0, 0.01), (20.0, 0.01), (20.0, 0.003)])
@@ -471,6 +487,25 @@ def test_dense_sphere_lit_by_a_point_light_within_the_tolerance(sigma, tol):
     exact optical depths where the light's silhouette crosses their cells (as the sun's do) it
     erred 2.5 / 0.77 / 0.34 % at (200, 0.01) / (200, 0.003) / (20, 0.003)."""
     assert _side_lit_error(sigma, tol, "point") <= tol
+
+
+@pytest.mark.parametrize("sigma,tol", [(200.0, 0.01), (20.0, 0.003)])
+def test_dense_sphere_shadowed_by_an_opaque_ball_within_the_tolerance(sigma, tol):
+    """The sun-lit sphere with an opaque ball (radius 0.55, outside the view and outside the
+    sphere's box) between the sun and the upper part of its lit side: within the tolerance of
+    brute force (its shadow rays stop at the ball), the pixels near the ball's shadow's edge left
+    out (those where the truth with a ball 0.05 smaller and 0.05 larger differ: a hard shadow's
+    edge inside a dense medium is sharper than the camera rays' steps; 32 and 68 of 1024).
+    Before, the light grids, which sample opaque objects inside the volumes' box only, left the
+    ball's shadow out (25 / 24 % off away from the edge), and exact shadow rays were off in
+    scenes with opaque objects."""
+    r = _SIDE_BALL["radius"]
+    edge = np.abs(_side_lit_sphere_truth(sigma, "sun", r - 0.05)
+                  - _side_lit_sphere_truth(sigma, "sun", r + 0.05)) > 1e-3
+    assert edge.sum() < 100
+    shade = _side_lit_sphere_truth(sigma, "sun", r) < 0.9 * _side_lit_sphere_truth(sigma, "sun")
+    assert (shade & ~edge).sum() >= 20                   # the ball's shadow, away from its edge
+    assert _side_lit_error(sigma, tol, "sun", r, skip=edge) <= tol
 
 
 # -------------------------------------------------------------------------------------------------

@@ -501,16 +501,27 @@ class _Grid:
         self.fine_evaluated = cnt
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,
-                    fine_dtau=None, span=None, threads=1):
+                    fine_dtau=None, span=None, threads=1, occluder=None, light_t=None):
         """tau[i,j,k] = Int sigma along column (i,j) up to node k, the column being the line
         X = col_o + t col_d (t = t0 + k ht, col_o/col_d (nu*nv, 3)).  Composite midpoint rule with
         `substeps` samples per cell (a sharp edge inside a cell errs by <= sigma h / (2 substeps));
         only the samples inside the box, and inside span(col_o, col_d) -> (t_lo, t_hi) (where the
         medium can be along each column) when given, are evaluated.  The samples go to the
-        density in groups of whole columns, `threads` groups at a time."""
+        density in groups of whole columns, `threads` groups at a time.  occluder(origins, dirs,
+        dist) -> bool: whether opaque objects block those segments (dirs unit); each column's
+        light, from where it enters the box back toward the light (at t = light_t, or at
+        infinity), is tested with it: opaque objects outside the box (which the samples do not
+        reach) shadow the whole column."""
         nu, nv, nw = self.shape
         lo, hi = box
         tmin, tmax = box_span(col_o, col_d, lo, hi)    # t-range of every column in the box
+        blocked = None
+        if occluder is not None:
+            bc = np.nonzero(tmax > tmin)[0]
+            dn = np.linalg.norm(col_d[bc], axis=1)
+            start = col_o[bc] + tmin[bc, None] * col_d[bc]
+            dist = np.full(len(bc), np.inf) if light_t is None else (tmin[bc] - light_t) * dn
+            blocked = bc[occluder(start, -col_d[bc] / dn[:, None], dist)]
         if span is not None:
             s0, s1 = span(col_o, col_d)
             tmin, tmax = np.maximum(tmin, s0), np.minimum(tmax, s1)
@@ -564,6 +575,8 @@ class _Grid:
 
         pieces = list(zip(bounds[:-1], bounds[1:]))
         evaluated = sum(_run_pieces(group, pieces, threads, cancel))
+        if blocked is not None and len(blocked):
+            tau[blocked] = 1e4                 # the grid's cap: no light
         self.tau = tau.reshape(nu, nv, nw)
         self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads)
         self.evaluated = evaluated + self.fine_evaluated
@@ -597,7 +610,7 @@ class DirectionalGrid(_Grid):
     """Sun-aligned optical-depth grid over a box, for light travelling along `direction`."""
 
     def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
-                 fine_dtau=None, span=None, threads=1):
+                 fine_dtau=None, span=None, threads=1, occluder=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.u, self.v, self.w = _frame(direction)
         R = np.stack([self.u, self.v, self.w])               # world -> frame
@@ -621,7 +634,7 @@ class DirectionalGrid(_Grid):
         col_o = cu[:, None] * self.u + cv[:, None] * self.v
         col_d = np.broadcast_to(self.w, col_o.shape)
         self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel,
-                         fine_dtau=fine_dtau, span=span, threads=threads)
+                         fine_dtau=fine_dtau, span=span, threads=threads, occluder=occluder)
 
     def ray_frame(self, origins, dirs):
         """Grid coordinates of ray origins and the grid-space step per unit t (float32).
@@ -646,7 +659,8 @@ class PerspectiveGrid(_Grid):
     """Optical depth from a point light on a frustum grid: X = L + d (w + a u + b v)."""
 
     def __init__(self, density, bounds, light, axis, arange, brange, drange, h_across, h_along,
-                 opaque=None, cancel=None, max_nodes=6e6, fine_dtau=None, span=None, threads=1):
+                 opaque=None, cancel=None, max_nodes=6e6, fine_dtau=None, span=None, threads=1,
+                 occluder=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.L = np.asarray(light, dtype=np.float64)
         self.u, self.v, self.w = _frame(axis)
@@ -675,7 +689,8 @@ class PerspectiveGrid(_Grid):
         col_d = self.w + a[:, None] * self.u + b[:, None] * self.v
         col_o = np.broadcast_to(self.L, col_d.shape)
         self._accumulate(density, opaque, col_o, col_d, o[2], h[2], (lo, hi), cancel,
-                         fine_dtau=fine_dtau, span=span, threads=threads)
+                         fine_dtau=fine_dtau, span=span, threads=threads, occluder=occluder,
+                         light_t=0.0)
 
     def local(self, points):
         p = transform(np.asarray(points, dtype=np.float64) - self.L, self.R)
@@ -709,7 +724,7 @@ class _PointShadow:
     """Point-light optical depth: one frustum, or a cube map of six when the light is near/inside."""
 
     def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
-                 fine_dtau=None, span=None, threads=1):
+                 fine_dtau=None, span=None, threads=1, occluder=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         L = np.asarray(light, dtype=np.float64)
         corners = _corners(lo, hi) - L
@@ -725,7 +740,7 @@ class _PointShadow:
                     self.grids = [PerspectiveGrid(density, bounds, L, w, (a.min(), a.max()),
                                                   (b.min(), b.max()), (p[:, 2].min(), p[:, 2].max()),
                                                   h_across, h_along, opaque, cancel, max_nodes,
-                                                  fine_dtau, span, threads)]
+                                                  fine_dtau, span, threads, occluder)]
                     return
         # cube map: face (axis, sign); a, b in [-1, 1]
         self.faces = []
@@ -738,7 +753,7 @@ class _PointShadow:
                 axis[ax] = sign
                 g = PerspectiveGrid(density, bounds, L, axis, (-1.0, 1.0), (-1.0, 1.0), (0.0, dmax),
                                     h_across, h_along, opaque, cancel, max_nodes / 3, fine_dtau,
-                                    span, threads)
+                                    span, threads, occluder)
                 self.faces.append((ax, sign, g))
         self.L = L
 
@@ -778,7 +793,9 @@ class LightRig:
     volumes, world units); bounds_world: (min (3,), max (3,)) of all volumes (None = no volumes: no
     shadows); quality: {"tolerance", "pixel_footprint", optional "light_grid_nodes" (default 6e6),
     "multiple_scattering": {"octaves", "a", "b", "c"}}; opaque(points) -> bool (n,) optional
-    (surfaces that cast shadows onto volumes and each other); cancel() -> bool polled while building.
+    (surfaces that cast shadows onto volumes and each other); occluder(origins, dirs, dist) ->
+    bool (n,) optional: whether opaque objects block segments (the light from outside the grids'
+    box: _Grid._accumulate); cancel() -> bool polled while building.
     """
 
     #: exact(points (n, 3), dirs (n, 3) unit toward the light, dist (n,)) -> optical depth (n,)
@@ -787,7 +804,7 @@ class LightRig:
     exact = None
 
     def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None,
-                 span=None):
+                 span=None, occluder=None):
         import time
         t0 = time.perf_counter()
         q = dict(quality or {})
@@ -821,7 +838,8 @@ class LightRig:
         self._ao_grid = None
         # grids are built `threads` column groups at a time; span(origins, dirs) -> (t_lo, t_hi)
         # bounds where the density can be non-zero along lines (None: anywhere in the bounds)
-        build = {"span": span, "threads": max(1, int(q.get("threads", 1) or 1))}
+        build = {"span": span, "threads": max(1, int(q.get("threads", 1) or 1)),
+                 "occluder": occluder}
         nodes = evaluated = 0
         for li in self.lights:
             t = li["type"]

@@ -38,6 +38,9 @@ RAYS_PER_BATCH = 16384
 PERT_COST = 16.0               # live perturbations that cost a sample as much as the rest of it
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
+#: the optical depth an exact shadow ray takes where an opaque object blocks it (the light
+#: grids' cap: exp(-1e4) = 0)
+OPAQUE_TAU = 1e4
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
 
@@ -424,21 +427,30 @@ class _Renderer:
         from .lighting import LightRig
         lights, dens, box, q = self._rig_args
         stop = self._stop.is_set
+        # opaque objects outside the volumes' box shadow them too: each grid column's light is
+        # traced back from the box toward the light (own counters: the grids build beside the
+        # render's threads)
+        occluder = (lambda o, d, dist: self._occluded(o, d, dist, stats={"samples": 0,
+                                                                       "interval_evals": 0})) \
+            if self.cscene.surfaces else None
         self.rig = LightRig(lights, dens, box, q,
                             opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
-                            cancel=stop, span=_medium_span(self.cscene.objects))
-        if (self.volumes and not self.cscene.surfaces
-                and all(o.texture is None for o in self.volumes)
+                            cancel=stop, span=_medium_span(self.cscene.objects), occluder=occluder)
+        if (self.volumes and all(o.texture is None for o in self.volumes)
                 and max(o.sigma0 for o in self.volumes) * self.rig.h_along >= 1.0):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light): its terminator and its self-shadows' edges are sharper
             # than the grid resolves.  Every medium integrates exactly along lines, so the
-            # sun's lookups the light's silhouette crosses take the optical depth along their
-            # shadow rays
+            # lookups the light's silhouette crosses take the optical depth along their shadow
+            # rays; opaque objects (which the grids hold as media of no transmittance) are
+            # traced exactly along them too
             vols = self.volumes
 
             def exact(points, dirs, dist):
-                return sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
+                tau = sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
+                if self.cscene.surfaces:
+                    tau[self._occluded(points, dirs, dist)] = OPAQUE_TAU
+                return tau
             self.rig.exact = exact
         self.rig_surfaces = self.rig
         if self.cscene.surfaces and self.volumes:
@@ -789,23 +801,33 @@ class _Renderer:
             else:
                 out.append(None)
                 continue
-            vis = np.ones(n)
-            for obj in self.cscene.surfaces:
-                perts = np.arange(obj.npert)
-                rc = zscan.RayCoefficients(obj, origins, dirs, perts)
-                # the shadow ray's stretch inside the object's box
-                lo, hi = qd.box_span(rc.o, rc.d, *obj.box)
-                lo = np.maximum(lo, np.maximum(rc.clip0, 0.0))
-                hi = np.minimum(np.minimum(hi, rc.clip1), dist)
-                r = np.nonzero((hi > lo) & (vis > 0))[0]
-                if len(r) == 0:
-                    continue
-                parts = zscan.refine(rc, obj, r, lo[r] - rc.tm[r], hi[r] - rc.tm[r], np.ones(n),
-                                     self.st.steps[obj.index], False, ctx["jit"], self.stats)
-                for (pr, _u0, _u1, _s, _us) in parts:
-                    vis[pr] = 0.0
-            out.append(vis)
+            out.append(np.where(self._occluded(origins, dirs, dist, ctx["jit"]), 0.0, 1.0))
         return out
+
+    def _occluded(self, origins, dirs, dist, jit=None, stats=None):
+        """Whether segments origins + t dirs, 0 <= t < dist (dirs unit, dist may be inf), pass
+        through an opaque object: shadow rays traced exactly (interval refinement of F along
+        them, as for camera rays; jit: refine's per-ray jitter, zeros by default; stats: the
+        counters refine adds to, the render's by default)."""
+        n = len(origins)
+        jit = np.zeros(n) if jit is None else jit
+        stats = self.stats if stats is None else stats
+        hit = np.zeros(n, dtype=bool)
+        for obj in self.cscene.surfaces:
+            perts = np.arange(obj.npert)
+            rc = zscan.RayCoefficients(obj, origins, dirs, perts)
+            # the shadow ray's stretch inside the object's box
+            lo, hi = qd.box_span(rc.o, rc.d, *obj.box)
+            lo = np.maximum(lo, np.maximum(rc.clip0, 0.0))
+            hi = np.minimum(np.minimum(hi, rc.clip1), dist)
+            r = np.nonzero((hi > lo) & ~hit)[0]
+            if len(r) == 0:
+                continue
+            parts = zscan.refine(rc, obj, r, lo[r] - rc.tm[r], hi[r] - rc.tm[r], np.ones(n),
+                                 self.st.steps[obj.index], False, jit, stats)
+            for (pr, _u0, _u1, _s, _us) in parts:
+                hit[pr] = True
+        return hit
 
     # exact Z-scan --------------------------------------------------------------------------------
     def _exact_volumes(self, ctx, bleaves, vpairs):
