@@ -39,6 +39,9 @@ __all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
 
 MAX_G = 0.999               # |g| is clamped to this (|g| = 1 is a Dirac)
 _GROUP = 1 << 16            # density evaluations per call while building grids (cache-sized)
+#: the largest optical depth the grids hold (exp(-1e4) = 0: no light), also where opaque objects
+#: block a column or a shadow ray
+TAU_CAP = 1e4
 # entry tables (dense media, see _Grid._fine_lookup): a column whose optical depth rises by more
 # than fine_dtau across one cell (entry_threshold(tolerance)) gets a table from where it enters
 _FINE_M = 24                # intervals of a table
@@ -312,7 +315,7 @@ class _Grid:
             col = cell[r] + np.array([0, 1, nv, nv + 1])[c]
             tau[r, c] = self._coarse(col, (e[r, c] + d[r, 0]).astype(np.float64)) + \
                 F["offset"][j[r, c]]
-        out[S] = np.minimum(np.einsum("nc,nc->n", w, tau), 1e4)
+        out[S] = np.minimum(np.einsum("nc,nc->n", w, tau), TAU_CAP)
         if spread is not None:
             # the columns read at the same depth below their own entries (a corner without
             # medium: transmittance 1)
@@ -421,7 +424,7 @@ class _Grid:
             np.cumsum(acc, axis=1, out=acc)
             table = np.empty((len(fcp), _FINE_M + 1))
             table[:, 0] = tau_pre
-            table[:, 1:] = np.minimum(acc[:, 2::2], 1e4)
+            table[:, 1:] = np.minimum(acc[:, 2::2], TAU_CAP)
             return fcp, e, table, dl, cnt
 
         cuts = np.linspace(0, len(fc), parts + 1).astype(np.int64)
@@ -570,13 +573,13 @@ class _Grid:
             ci, k, t = ci[ok], k[ok], t[ok]
             v = dens(co[ci] + t[:, None] * cd[ci]) * ds[ci]
             node = np.bincount((ci - g0) * nw + k, weights=v, minlength=(g1 - g0) * nw)
-            tau[cols[g0:g1]] = np.minimum(np.cumsum(node.reshape(g1 - g0, nw), axis=1), 1e4)
+            tau[cols[g0:g1]] = np.minimum(np.cumsum(node.reshape(g1 - g0, nw), axis=1), TAU_CAP)
             return len(t)
 
         pieces = list(zip(bounds[:-1], bounds[1:]))
         evaluated = sum(_run_pieces(group, pieces, threads, cancel))
         if blocked is not None and len(blocked):
-            tau[blocked] = 1e4                 # the grid's cap: no light
+            tau[blocked] = TAU_CAP
         self.tau = tau.reshape(nu, nv, nw)
         self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads)
         self.evaluated = evaluated + self.fine_evaluated

@@ -25,6 +25,7 @@ from .atmosphere import Atmosphere
 from .camera import Camera
 from .errors import RenderCancelled
 from .indexing import ranges
+from .lighting import TAU_CAP
 from .objects import compile_scene
 from .subdivision import subdivide
 from . import parallel, quadrics as qd, softedge, zscan
@@ -38,9 +39,6 @@ RAYS_PER_BATCH = 16384
 PERT_COST = 16.0               # live perturbations that cost a sample as much as the rest of it
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
-#: the optical depth an exact shadow ray takes where an opaque object blocks it (the light
-#: grids' cap: exp(-1e4) = 0)
-OPAQUE_TAU = 1e4
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
 
@@ -449,7 +447,7 @@ class _Renderer:
             def exact(points, dirs, dist):
                 tau = sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
                 if self.cscene.surfaces:
-                    tau[self._occluded(points, dirs, dist)] = OPAQUE_TAU
+                    tau[self._occluded(points, dirs, dist)] = TAU_CAP
                 return tau
             self.rig.exact = exact
         self.rig_surfaces = self.rig
