@@ -649,12 +649,16 @@ class DirectionalGrid(_Grid):
         dg = transform(np.asarray(dirs, dtype=np.float64), M.T).astype(np.float32)
         return og, dg
 
-    def optical_depth(self, points):
+    def optical_depth(self, points, spread=False):
+        """tau at points; with spread, also the lookups' spread (_Grid._lookup)."""
         # grid coordinates in one float64 product (exact far from the origin), then float32
         if not hasattr(self, "_to_grid"):
             self._to_grid = (self.R.T / self.h, self.origin / self.h)
         M, off = self._to_grid
         f = (transform(np.asarray(points, dtype=np.float64), M.T) - off).astype(np.float32)
+        if spread:
+            tau, spr = self._lookup(f[:, 0], f[:, 1], f[:, 2], spread=True)
+            return tau.astype(np.float64), spr
         return self._lookup(f[:, 0], f[:, 1], f[:, 2]).astype(np.float64)
 
 
@@ -898,9 +902,24 @@ class LightRig:
                       "light_grid_spacing": self.h_across, "light_build_seconds": time.perf_counter() - t0}
 
     # ---------------------------------------------------------------- helpers
-    @staticmethod
-    def _sun_tau(e, points):
-        return [(w, g.optical_depth(points)) for w, g in e["grids"]]
+    def _sun_tau(self, e, points, cache=None):
+        """(weight, tau) per grid of sun e at points: the grids', the lookups whose columns'
+        transmittances spread by more than ``exact_spread`` along their shadow rays when
+        ``exact`` is set (as inscatter_rays does; cache counts them)."""
+        out = []
+        for w, g in e["grids"]:
+            if self.exact is None:
+                out.append((w, g.optical_depth(points)))
+                continue
+            tau, spr = g.optical_depth(points, spread=True)
+            ex = np.flatnonzero(spr > self.exact_spread)
+            if len(ex):
+                tau[ex] = self.exact(points[ex], np.broadcast_to(-g.w, (len(ex), 3)),
+                                     np.full(len(ex), np.inf))
+                if cache is not None:
+                    cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
+            out.append((w, tau))
+        return out
 
     def _point_geometry(self, e, points):
         """Travel direction (n,3), irradiance factor 1/(...) (n,) for volumes, distance (n,)."""
@@ -915,8 +934,9 @@ class LightRig:
         inv = 2.0 / np.maximum(q * (q + d), 1e-300)      # -> 1/d^2 for r = 0
         return dirs, inv, d
 
-    def transmittance_to_lights(self, points):
-        """One (n,) array per light in input order: T toward the light (ambient: occlusion or 1)."""
+    def transmittance_to_lights(self, points, cache=None):
+        """One (n,) array per light in input order: T toward the light (ambient: occlusion or 1);
+        exact where the grids' columns spread when ``exact`` is set (cache counts those)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         out = []
         for e in self.entries:
@@ -924,12 +944,13 @@ class LightRig:
                 if not e["grids"]:
                     out.append(np.ones(len(points)))
                 else:
-                    out.append(sum(w * np.exp(-t) for w, t in self._sun_tau(e, points)))
+                    out.append(sum(w * np.exp(-t) for w, t in self._sun_tau(e, points, cache)))
             elif e["kind"] == "point":
                 if e["shadow"] is None:
                     out.append(np.ones(len(points)))
                 else:
-                    out.append(np.exp(-e["shadow"].optical_depth(points)))
+                    dirs, _, dist = self._point_geometry(e, points)
+                    out.append(np.exp(-self._point_tau(e, points, dirs, dist, cache)))
             else:
                 if e["occlusion"] and self._ao_grid is not None:
                     out.append(np.exp(-self._ao_grid.optical_depth(points)))
@@ -970,7 +991,7 @@ class LightRig:
         for e in self.entries:
             if e["kind"] == "sun":
                 cos = -(rd @ e["dir"])
-                taus = self._sun_tau(e, points) if e["grids"] else [(1.0, np.zeros(n))]
+                taus = self._sun_tau(e, points, cache) if e["grids"] else [(1.0, np.zeros(n))]
                 acc = np.zeros(n)
                 for ka, kb, kc in self.octaves:
                     T = sum(w * np.exp(-ka * t) for w, t in taus)
@@ -1056,11 +1077,13 @@ class LightRig:
                   * self.ambient_occluded).astype(np.float32)
         return S
 
-    def shade_surface(self, points, normals, view_dirs, material, color=None, visibility=None):
+    def shade_surface(self, points, normals, view_dirs, material, color=None, visibility=None,
+                      cache=None):
         """Radiance (n,3) leaving surface points toward the eye.
 
         visibility: optional list (one entry per light, None or (n,)) multiplying each light's
-        transmittance, e.g. exact shadow rays against opaque surfaces.
+        transmittance, e.g. exact shadow rays against opaque surfaces.  cache: counts exact
+        shadow rays through volumes (transmittance_to_lights).
         view_dirs: the camera ray directions (travelling from the eye to the surface), like
         ``ray_dirs`` of :meth:`inscatter`.  color: (n,3) resolved colour (ramps), else
         material["color"].  flat: the colour, unlit.  phong (normals are flipped toward the eye):
@@ -1087,7 +1110,7 @@ class LightRig:
         if self._ao_grid is not None:
             A += np.exp(-self._ao_grid.optical_depth(points))[:, None] * self.ambient_occluded
         out = ka * color * A
-        Ts = self.transmittance_to_lights(points)
+        Ts = self.transmittance_to_lights(points, cache)
         if visibility is not None:
             # per light, what the grids leave out (opaque occluders traced exactly by the caller)
             Ts = [T if v is None else T * v for T, v in zip(Ts, visibility)]

@@ -444,16 +444,24 @@ class _Renderer:
             # traced exactly along them too
             vols = self.volumes
 
+            def through_volumes(points, dirs, dist):
+                return sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
+
             def exact(points, dirs, dist):
-                tau = sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
+                tau = through_volumes(points, dirs, dist)
                 if self.cscene.surfaces:
                     tau[self._occluded(points, dirs, dist)] = TAU_CAP
                 return tau
             self.rig.exact = exact
         self.rig_surfaces = self.rig
         if self.cscene.surfaces and self.volumes:
+            # surfaces see the volumes through a grid of their own (their shadows from opaque
+            # objects are traced exactly, _surface_visibility): a dense volume's shadow's edge
+            # takes exact shadow rays too
             self.rig_surfaces = LightRig(lights, dens, box, q, cancel=stop,
                                          span=_medium_span(self.volumes))
+            if self.rig.exact is not None:
+                self.rig_surfaces.exact = through_volumes
 
     # ------------------------------------------------------------------------------------------
     def run(self):
@@ -773,7 +781,8 @@ class _Renderer:
                 nw = g @ obj.Minv[:3, :3]          # outward normal in the world (grad F)
                 vis = self._surface_visibility(pw, nw, ctx)
                 col = self.rig_surfaces.shade_surface(pw, nw, ctx["dirs"][hit], obj.material,
-                                                      color=col, visibility=vis)
+                                                      color=col, visibility=vis,
+                                                      cache=ctx.setdefault("light_cache", {}))
             best_t[hit] = th[hit]
             best_c[hit] = col
         return best_t, best_c
