@@ -902,23 +902,35 @@ class LightRig:
                       "light_grid_spacing": self.h_across, "light_build_seconds": time.perf_counter() - t0}
 
     # ---------------------------------------------------------------- helpers
+    def _exact_where_spread(self, tau, spr, points_of, dirs_of, dist_of, cache):
+        """tau (in place) with the lookups whose columns' transmittances spread by more than
+        ``exact_spread`` replaced by ``exact`` along their shadow rays: points_of(ex),
+        dirs_of(ex) (unit, toward the light), dist_of(ex) give those of lookups ex; cache (a
+        dict or None) counts them."""
+        ex = np.flatnonzero(spr > self.exact_spread)
+        if len(ex):
+            tau[ex] = self.exact(points_of(ex), dirs_of(ex), dist_of(ex))
+            if cache is not None:
+                cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
+        return tau
+
+    @staticmethod
+    def _sun_rays(g):
+        """dirs_of, dist_of of _exact_where_spread for sun grid g."""
+        return (lambda ex: np.broadcast_to(-g.w, (len(ex), 3)),
+                lambda ex: np.full(len(ex), np.inf))
+
     def _sun_tau(self, e, points, cache=None):
-        """(weight, tau) per grid of sun e at points: the grids', the lookups whose columns'
-        transmittances spread by more than ``exact_spread`` along their shadow rays when
-        ``exact`` is set (as inscatter_rays does; cache counts them)."""
+        """(weight, tau) per grid of sun e at points: the grids', exact where their columns
+        spread when ``exact`` is set (_exact_where_spread)."""
         out = []
         for w, g in e["grids"]:
             if self.exact is None:
                 out.append((w, g.optical_depth(points)))
                 continue
             tau, spr = g.optical_depth(points, spread=True)
-            ex = np.flatnonzero(spr > self.exact_spread)
-            if len(ex):
-                tau[ex] = self.exact(points[ex], np.broadcast_to(-g.w, (len(ex), 3)),
-                                     np.full(len(ex), np.inf))
-                if cache is not None:
-                    cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
-            out.append((w, tau))
+            out.append((w, self._exact_where_spread(tau, spr, lambda ex: points[ex],
+                                                    *self._sun_rays(g), cache)))
         return out
 
     def _point_geometry(self, e, points):
@@ -968,12 +980,8 @@ class LightRig:
         if self.exact is None:
             return e["shadow"].optical_depth(points)
         tau, spr = e["shadow"].optical_depth(points, spread=True)
-        ex = np.flatnonzero(spr > self.exact_spread)
-        if len(ex):
-            tau[ex] = self.exact(points[ex], -dirs[ex], dist[ex])
-            if cache is not None:
-                cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
-        return tau
+        return self._exact_where_spread(tau, spr, lambda ex: points[ex], lambda ex: -dirs[ex],
+                                        lambda ex: dist[ex], cache)
 
     def inscatter(self, points, ray_dirs, g=0.0, g2=0.0, blend=0.0, cache=None):
         """S (n,3) such that the volume source is j = emission + albedo * sigma * S (cache: as
@@ -1040,14 +1048,13 @@ class LightRig:
                             taus.append((w, grid._lookup(f[:, 0], f[:, 1], f[:, 2])))
                             continue
                         tau, spr = grid._lookup(f[:, 0], f[:, 1], f[:, 2], spread=True)
-                        ex = np.flatnonzero(spr > self.exact_spread)
-                        if len(ex):
+
+                        def points_of(ex):
                             re = np.take(r, ex)
-                            p = np.take(origins, re, axis=0) + np.take(t, ex)[:, None] * np.take(dirs, re, axis=0)
-                            tau[ex] = self.exact(p, np.broadcast_to(-grid.w, p.shape),
-                                                 np.full(len(ex), np.inf))
-                            cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
-                        taus.append((w, tau))
+                            return (np.take(origins, re, axis=0)
+                                    + np.take(t, ex)[:, None] * np.take(dirs, re, axis=0))
+                        taus.append((w, self._exact_where_spread(tau, spr, points_of,
+                                                                 *self._sun_rays(grid), cache)))
                 else:
                     taus = [(1.0, np.zeros(m))]
                 acc = np.zeros(m, dtype=np.float32)
