@@ -668,40 +668,51 @@ _GS_C = np.array([0.0, 0.0, 2.0])            # a dense soft-edged ball of radius
 _GS_CAM = {"type": "orthographic", "ortho_height": 6.0, "width": 48, "height": 48,
            "matrix_world": look_at((1.6, 0.6, 10), (1.6, 0.6, 0), (0, 1, 0)), "near": 0.0,
            "far": 100.0}
+# the sky's (ambient occlusion's) shadow lies straight below the ball: seen from the side
+_GS_CAM_SIDE = dict(_GS_CAM, matrix_world=look_at((4.0, 1.2, 4.5), (0.0, 0.0, 0.0), (0, 0, 1)))
 
 
-def _ground_shadow_scene(sigma, tol):
+def _ground_shadow_scene(sigma, tol, light):
     ball = {"primitive": {"type": "ellipsoid", "radii": [1.0] * 3}, "matrix_world": translate(_GS_C),
             "material": {"type": "volume", "density": sigma, "edge": 0.3, "albedo": [0.9] * 3}}
-    return validate(make(_GS_CAM, [phong_ground(), ball], shadow_lights(),
-                         render={"tolerance": tol}))
+    lights = shadow_lights() if light == "sun" else \
+        [{"type": "ambient", "color": SH_AMB.tolist(), "occlusion": True}]
+    cam = _GS_CAM if light == "sun" else _GS_CAM_SIDE
+    return validate(make(cam, [phong_ground(), ball], lights, render={"tolerance": tol}))
 
 
-@pytest.mark.parametrize("sigma,tol", [(200.0, 0.01), (20.0, 0.003)])
-def test_dense_volume_shadows_the_ground_within_the_tolerance(sigma, tol):
-    """A dense soft-edged ball (edge 0.3 in F) above a diffuse phong ground, sun-lit: on the
-    ground pixels that do not see the ball, the radiance is ambient + diffuse E cos / pi T with
-    T the ball's transmittance along the ray to the sun, integrated by the midpoint rule (steps
-    of 5e-4).  Within the render tolerance (RMSE over the mean).  Surfaces see volumes through a
-    light grid, whose interpolation blurs a dense volume's shadow's edge over a cell: it erred
-    5.7 / 0.78 % at (200, 0.01) / (20, 0.003) before the lookups its shadow's edge crosses took
-    exact shadow rays."""
-    res = render_scene(_ground_shadow_scene(sigma, tol))
-    o, d, X = ground_points(_ground_shadow_scene(sigma, tol))
-    sees_ball = np.linalg.norm(np.cross(_GS_C - o, d), axis=1) < 1.05
+@pytest.mark.parametrize("light,sigma,tol", [("sun", 200.0, 0.01), ("sun", 20.0, 0.003),
+                                             ("sky", 200.0, 0.01)])
+def test_dense_volume_shadows_the_ground_within_the_tolerance(light, sigma, tol):
+    """A dense soft-edged ball (edge 0.3 in F) above a diffuse phong ground, lit by the sun and
+    an ambient light, or by an occluded sky alone (ambient occlusion: the sky straight above):
+    on the ground pixels that do not see the ball, the radiance is ambient + diffuse E cos / pi T
+    (sun) or ambient T (sky), T the ball's transmittance along the ray to the sun or straight
+    up, integrated by the midpoint rule (steps of 5e-4).  Within the render tolerance (RMSE over
+    the mean).  Surfaces see volumes through light grids, whose interpolation blurs a dense
+    volume's shadow's edge over a cell: it erred 5.7 / 0.78 % (sun) at (200, 0.01) / (20, 0.003)
+    and 5.1 % (sky) before the lookups its shadow's edge crosses took exact shadow rays."""
+    scene = _ground_shadow_scene(sigma, tol, light)
+    res = render_scene(scene)
+    o, d, X = ground_points(scene)
+    sees_ball = (np.linalg.norm(np.cross(_GS_C - o, d), axis=1) < 1.05) | (d[:, 2] >= 0)
+    up = -SH_SUN if light == "sun" else np.array([0.0, 0.0, 1.0])
     q = X - _GS_C
-    toward = np.broadcast_to(-SH_SUN, q.shape)
-    t_in, t_out = _sphere_chord(q, toward)
+    t_in, t_out = _sphere_chord(q, np.broadcast_to(up, q.shape))
     tau = np.zeros(len(X))
     h = 5e-4
-    for i in np.nonzero(np.isfinite(t_in))[0]:
-        p = q[i] + (np.arange(t_in[i], t_out[i], h) + 0.5 * h)[:, None] * (-SH_SUN)
+    for i in np.nonzero(np.isfinite(t_in) & (t_out > 0))[0]:
+        p = q[i] + (np.arange(max(t_in[i], 0.0), t_out[i], h) + 0.5 * h)[:, None] * up
         tau[i] = (sigma * np.clip((1.0 - (p * p).sum(axis=1)) / 0.3, 0.0, 1.0)).sum() * h
-    want = (SH_KA * SH_COL * SH_AMB)[None, :] \
-        + (SH_KD * SH_COL * SH_E * (-SH_SUN[2]) / math.pi)[None, :] * np.exp(-tau)[:, None]
+    T = np.exp(-tau)[:, None]
+    if light == "sun":
+        want = (SH_KA * SH_COL * SH_AMB)[None, :] \
+            + (SH_KD * SH_COL * SH_E * (-SH_SUN[2]) / math.pi)[None, :] * T
+    else:
+        want = (SH_KA * SH_COL * SH_AMB)[None, :] * T
     keep = ~sees_ball
     shadow = keep & (tau > 5.0)
-    assert keep.sum() > 1500 and shadow.sum() > 100
+    assert keep.sum() > 1000 and shadow.sum() > 100
     got = rgb_of(res)
     err = np.sqrt(np.mean((got[keep] - want[keep]) ** 2)) / want[keep].mean()
     assert err <= tol

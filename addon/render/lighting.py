@@ -920,6 +920,15 @@ class LightRig:
         return (lambda ex: np.broadcast_to(-g.w, (len(ex), 3)),
                 lambda ex: np.full(len(ex), np.inf))
 
+    def _ao_tau(self, points, cache=None):
+        """The ambient occlusion grid's optical depth at points, exact where its columns spread
+        when ``exact`` is set (_exact_where_spread; the sky straight above)."""
+        g = self._ao_grid
+        if self.exact is None:
+            return g.optical_depth(points)
+        tau, spr = g.optical_depth(points, spread=True)
+        return self._exact_where_spread(tau, spr, lambda ex: points[ex], *self._sun_rays(g), cache)
+
     def _sun_tau(self, e, points, cache=None):
         """(weight, tau) per grid of sun e at points: the grids', exact where their columns
         spread when ``exact`` is set (_exact_where_spread)."""
@@ -965,7 +974,7 @@ class LightRig:
                     out.append(np.exp(-self._point_tau(e, points, dirs, dist, cache)))
             else:
                 if e["occlusion"] and self._ao_grid is not None:
-                    out.append(np.exp(-self._ao_grid.optical_depth(points)))
+                    out.append(np.exp(-self._ao_tau(points, cache)))
                 else:
                     out.append(np.ones(len(points)))
         return out
@@ -995,7 +1004,7 @@ class LightRig:
         S = np.zeros((n, 3))
         S += self.ambient
         if self._ao_grid is not None:
-            S += np.exp(-self._ao_grid.optical_depth(points))[:, None] * self.ambient_occluded
+            S += np.exp(-self._ao_tau(points, cache))[:, None] * self.ambient_occluded
         for e in self.entries:
             if e["kind"] == "sun":
                 cos = -(rd @ e["dir"])
@@ -1080,7 +1089,7 @@ class LightRig:
         if self._ao_grid is not None:
             if pts is None:
                 pts = np.take(origins, r, axis=0) + t[:, None] * np.take(dirs, r, axis=0)
-            S += (np.exp(-self._ao_grid.optical_depth(pts))[:, None]
+            S += (np.exp(-self._ao_tau(pts, cache))[:, None]
                   * self.ambient_occluded).astype(np.float32)
         return S
 
@@ -1115,7 +1124,7 @@ class LightRig:
         ks, shin = float(material.get("specular", 0.2)), float(material.get("shininess", 32.0))
         A = np.broadcast_to(self.ambient, (n, 3)).copy()
         if self._ao_grid is not None:
-            A += np.exp(-self._ao_grid.optical_depth(points))[:, None] * self.ambient_occluded
+            A += np.exp(-self._ao_tau(points, cache))[:, None] * self.ambient_occluded
         out = ka * color * A
         Ts = self.transmittance_to_lights(points, cache)
         if visibility is not None:
