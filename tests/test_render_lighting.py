@@ -489,6 +489,33 @@ def test_dense_sphere_lit_by_a_point_light_within_the_tolerance(sigma, tol):
     assert _side_lit_error(sigma, tol, "point") <= tol
 
 
+def test_point_light_inside_a_dense_medium():
+    """A point light at the centre of the dense sphere (sigma 200: at least 170 optical depths
+    to its surface, exp(-170) of its light escapes): the render completes (the light grids'
+    entry tables used to fail with an IndexError when no column enters the medium from outside)
+    and is what the sky alone gives, albedo * ambient * (1 - T) per pixel with T the camera
+    ray's transmittance (midpoint rule, steps of 1e-4), within the tolerance; and a light just
+    inside the sphere's soft band lights it: finite, brighter than that."""
+    tol = 0.01
+    scene = _side_lit_sphere(200.0, tol, "point")
+    scene["lights"][0]["position"] = [0.0, 0.0, 0.0]
+    got = rgb_of(render_scene(validate(scene)))
+    o, d, _ = pixel_rays(scene["camera"])
+    t0, t1 = _sphere_chord(o, d)
+    tau = np.zeros(len(o))
+    h = 1e-4
+    for i in np.nonzero(np.isfinite(t0))[0]:
+        p = o[i] + (np.arange(t0[i], t1[i], h) + 0.5 * h)[:, None] * d[i]
+        tau[i] = (200.0 * np.clip((1.0 - (p * p).sum(axis=1)) / _SIDE["edge"], 0.0, 1.0)).sum() * h
+    want = _SIDE["albedo"] * _SIDE["amb"] * -np.expm1(-tau)
+    assert want.max() > 0.1
+    err = np.sqrt(np.mean((got - want[:, None]) ** 2)) / want.mean()
+    assert err <= tol
+    scene["lights"][0]["position"] = [0.0, -0.95, 0.0]
+    near = rgb_of(render_scene(validate(scene)))
+    assert np.all(np.isfinite(near)) and near.min() >= 0 and near.sum() > 2 * want.sum()
+
+
 @pytest.mark.parametrize("sigma,tol", [(200.0, 0.01), (20.0, 0.003)])
 def test_dense_sphere_shadowed_by_an_opaque_ball_within_the_tolerance(sigma, tol):
     """The sun-lit sphere with an opaque ball (radius 0.55, outside the view and outside the

@@ -434,6 +434,11 @@ class _Grid:
         table = np.concatenate([r[2] for r in res])
         dl = np.concatenate([r[3] for r in res])
         cnt = sum(r[4] for r in res)
+        if len(fc) == 0:
+            # no steep column has a genuine entry (every one starts inside the medium: a point
+            # light inside a dense cloud): no tables, trilinear lookups everywhere
+            self.fine_evaluated = cnt
+            return
         ek = (e - t0) / ht
         dk = dl / ht
         index = np.full(nu * nv, -1, dtype=np.int64)
