@@ -925,27 +925,21 @@ class LightRig:
         return (lambda ex: np.broadcast_to(-g.w, (len(ex), 3)),
                 lambda ex: np.full(len(ex), np.inf))
 
-    def _ao_tau(self, points, cache=None):
-        """The ambient occlusion grid's optical depth at points, exact where its columns spread
-        when ``exact`` is set (_exact_where_spread; the sky straight above)."""
-        g = self._ao_grid
+    def _grid_tau(self, g, points, dirs_of, dist_of, cache):
+        """Optical depth at points from g (a grid or _PointShadow: optical_depth(points,
+        spread)), exact where its columns spread when ``exact`` is set (_exact_where_spread)."""
         if self.exact is None:
             return g.optical_depth(points)
         tau, spr = g.optical_depth(points, spread=True)
-        return self._exact_where_spread(tau, spr, lambda ex: points[ex], *self._sun_rays(g), cache)
+        return self._exact_where_spread(tau, spr, lambda ex: points[ex], dirs_of, dist_of, cache)
+
+    def _ao_tau(self, points, cache=None):
+        """The ambient occlusion grid's optical depth at points (the sky straight above)."""
+        return self._grid_tau(self._ao_grid, points, *self._sun_rays(self._ao_grid), cache)
 
     def _sun_tau(self, e, points, cache=None):
-        """(weight, tau) per grid of sun e at points: the grids', exact where their columns
-        spread when ``exact`` is set (_exact_where_spread)."""
-        out = []
-        for w, g in e["grids"]:
-            if self.exact is None:
-                out.append((w, g.optical_depth(points)))
-                continue
-            tau, spr = g.optical_depth(points, spread=True)
-            out.append((w, self._exact_where_spread(tau, spr, lambda ex: points[ex],
-                                                    *self._sun_rays(g), cache)))
-        return out
+        """(weight, tau) per grid of sun e at points."""
+        return [(w, self._grid_tau(g, points, *self._sun_rays(g), cache)) for w, g in e["grids"]]
 
     def _point_geometry(self, e, points):
         """Travel direction (n,3), irradiance factor 1/(...) (n,) for volumes, distance (n,)."""
@@ -986,16 +980,11 @@ class LightRig:
 
     def _point_tau(self, e, points, dirs, dist, cache=None):
         """Optical depth from points toward point light e (dirs: from the light to the points,
-        dist: how far): its shadow grids', the lookups whose columns' transmittances spread
-        by more than ``exact_spread`` along their shadow rays when ``exact`` is set (as for a
-        sun, inscatter_rays; cache counts them)."""
+        dist: how far), from its shadow grids (_grid_tau)."""
         if e["shadow"] is None:
             return np.zeros(len(points))
-        if self.exact is None:
-            return e["shadow"].optical_depth(points)
-        tau, spr = e["shadow"].optical_depth(points, spread=True)
-        return self._exact_where_spread(tau, spr, lambda ex: points[ex], lambda ex: -dirs[ex],
-                                        lambda ex: dist[ex], cache)
+        return self._grid_tau(e["shadow"], points, lambda ex: -dirs[ex], lambda ex: dist[ex],
+                              cache)
 
     def inscatter(self, points, ray_dirs, g=0.0, g2=0.0, blend=0.0, cache=None):
         """S (n,3) such that the volume source is j = emission + albedo * sigma * S (cache: as
