@@ -465,7 +465,8 @@ def _side_lit_error(sigma, tol, light, ball=None, skip=None):
     return np.sqrt(np.mean((got[keep] - truth[keep, None]) ** 2)) / truth.mean()
 
 
-@pytest.mark.parametrize("sigma,tol", [(200.0, 0.1), (200.0, 0.01), (20.0, 0.01), (20.0, 0.003)])
+@pytest.mark.parametrize("sigma,tol", [(200.0, 0.1), (200.0, 0.01), (20.0, 0.01), (20.0, 0.003),
+                                       (20.0, 0.0015)])
 def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     """A dense soft-edged sphere (edge 0.3 in F: a band 0.15 deep) lit from the side by a sun
     and a sky (ambient 0.2), seen across its terminator.  Truth: brute-force single scattering
@@ -476,7 +477,9 @@ def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     their shadow rays, LightRig.exact), the extinction ramping up across a step of the band
     weights the light toward the step's far end (zscan.decay_factor_ramp), and a step holding an
     optical depth of 4 (tolerance 0.1) lets the light decay faster than one exponential follows
-    (at most 2 now)."""
+    (at most 2 now).  At (20, 0.0015) it erred 0.55 %, more than at 0.003: the finer grid of the
+    finer tolerance had turned the exact rays off (a medium now counts as dense at the grid's
+    coarsest spacing)."""
     assert _side_lit_error(sigma, tol, "sun") <= tol
 
 

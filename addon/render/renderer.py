@@ -422,7 +422,7 @@ class _Renderer:
 
     def _build_rig(self):
         """The light grids (in a worker thread: cancelled through self._stop)."""
-        from .lighting import LightRig
+        from .lighting import LightRig, grid_spacing
         lights, dens, box, q = self._rig_args
         stop = self._stop.is_set
         # opaque objects outside the volumes' box shadow them too: each grid column's light is
@@ -434,8 +434,15 @@ class _Renderer:
         self.rig = LightRig(lights, dens, box, q,
                             opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
                             cancel=stop, span=_medium_span(self.cscene.objects), occluder=occluder)
+        # whether a medium is dense is decided at the grid's coarsest spacing (that of light
+        # tolerance 0.25 and above): at its own, a finer tolerance's finer grid would turn the
+        # exact rays off where its cells still cannot follow the terminator (the sigma 20
+        # side-lit sphere erred 0.55 % at tolerance 0.0015 so, 0.3 % at 0.003)
+        h_along = self.rig.h_along
+        if self.volumes:
+            h_along = max(h_along, grid_spacing(self.rig.bounds, dict(q, tolerance=1.0))[1])
         if (self.volumes and all(o.texture is None for o in self.volumes)
-                and max(o.sigma0 for o in self.volumes) * self.rig.h_along >= 1.0):
+                and max(o.sigma0 for o in self.volumes) * h_along >= 1.0):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light): its terminator and its self-shadows' edges are sharper
             # than the grid resolves.  Every medium integrates exactly along lines, so the
