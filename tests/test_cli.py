@@ -113,3 +113,21 @@ def test_worker_processes_from_the_command_line(tmp_path):
             env=env)
     assert r.returncode == 1 and "the texture went away" in r.stderr
     assert "Traceback" not in r.stderr and not (tmp_path / "f.exr").exists()
+
+
+def test_stats_say_when_a_dim_image_is_rendered_at_a_finer_tolerance(tmp_path):
+    """A small soft-edged cloud over black (brightness.py: Q above 2) is rendered at a finer
+    tolerance than asked for; --stats says so, with the tolerance it used."""
+    obj = {"name": "e", "primitive": {"type": "ellipsoid", "radii": [2, 1.5, 1]},
+           "material": {"type": "volume", "density": 2.0, "edge": 0.3}}
+    scene = small_scene(tmp_path / "s.json", background=[0.0, 0.0, 0.0], objects=[obj],
+                        render={"tolerance": 0.01},
+                        camera={"type": "perspective", "fov_y_deg": 40.0,
+                                "matrix_world": look_at((0, -20, 1), (0, 0, 0)),
+                                "width": 32, "height": 24})
+    r = run("render", scene, "-o", tmp_path / "a.exr", "--stats")
+    assert r.returncode == 0, r.stderr
+    line = [ln for ln in r.stdout.splitlines() if "dim image" in ln]
+    assert len(line) == 1 and "tolerance 0.01 " in line[0]
+    used = float(line[0].rsplit("rendered at ", 1)[1])
+    assert used < 0.01

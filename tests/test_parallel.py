@@ -54,6 +54,10 @@ def test_worker_processes_make_the_threads_image(spp):
         assert np.abs(getattr(a, name) - getattr(b, name)).max() <= 1e-6, name
     for k in ("rays", "leaves", "light_grid_nodes"):      # the workers' shares add up
         assert a.stats[k] == b.stats[k], k
+    # a dim image (over black): both measured its brightness and render at the same finer
+    # tolerance (brightness.py)
+    assert a.stats["brightness_q"] is not None and a.stats["tolerance_used"] < 0.01
+    assert a.stats["tolerance_used"] == b.stats["tolerance_used"]
     assert seen == sorted(seen) and seen[-1] == 1.0
 
 

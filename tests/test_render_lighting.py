@@ -383,8 +383,9 @@ _SIDE_LAMP = dict(position=(4.0, 1.5, 0.5), power=400.0)     # a point light to 
 _SIDE_BALL = dict(centre=(-2.25, -0.81, 0.55), radius=0.55)
 
 
-def _side_lit_sphere(sigma, tol, light="sun", ball=None):
-    """ball: the radius of _SIDE_BALL (None: no ball)."""
+def _side_lit_sphere(sigma, tol, light="sun", ball=None, amb=_SIDE["amb"], **extra):
+    """ball: the radius of _SIDE_BALL (None: no ball); amb: the sky's (ambient) radiance; extra:
+    top-level keys (background, film_transparent)."""
     cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
            "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
     sph = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
@@ -393,23 +394,31 @@ def _side_lit_sphere(sigma, tol, light="sun", ball=None):
     lamp = ({"type": "sun", "direction": _SIDE_SUN.tolist(), "irradiance": _SIDE["E"]}
             if light == "sun" else
             {"type": "point", "position": list(_SIDE_LAMP["position"]), "power": _SIDE_LAMP["power"]})
-    lights = [lamp, {"type": "ambient", "color": [_SIDE["amb"]] * 3}]
+    lights = [lamp] + ([{"type": "ambient", "color": [amb] * 3}] if amb else [])
     objs = [sph]
     if ball:
         objs.append({"primitive": {"type": "ellipsoid", "radii": [ball] * 3},
                      "matrix_world": translate(_SIDE_BALL["centre"]), "material": flat([1, 1, 1])})
     return validate(make(cam, objs, lights,
-                         render={"tolerance": tol, "transmittance_epsilon": 1e-3}))
+                         render={"tolerance": tol, "transmittance_epsilon": 1e-3}, **extra))
 
 
 @functools.lru_cache(maxsize=None)
-def _side_lit_sphere_truth(sigma, light="sun", ball=None):
+def _side_lit_sphere_truth(sigma, light="sun", ball=None, amb=_SIDE["amb"]):
     """Brute-force single scattering of _side_lit_sphere: midpoint steps of 0.002 along each
     camera ray and along a shadow ray from every sample to the sun (to where it leaves the
     sphere) or to the point light (to where it leaves the sphere or reaches the light:
     irradiance P / (4 pi d^2)), no light where the shadow ray meets the ball (of radius ball); steps
     of 0.001 agree to 1e-4 at sigma 200, with either light.  Per pixel radiance (grey)."""
-    edge, amb, E, albedo = (_SIDE[k] for k in ("edge", "amb", "E", "albedo"))
+    return _side_lit_sphere_truth_alpha(sigma, light, ball, amb)[0]
+
+
+@functools.lru_cache(maxsize=None)
+def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]):
+    """(radiance, opacity) per pixel of _side_lit_sphere by the brute force of
+    _side_lit_sphere_truth (opacity 1 - exp(-tau) along the camera ray: its optical depth by the
+    same steps, to 14 at most)."""
+    edge, E, albedo = (_SIDE[k] for k in ("edge", "E", "albedo"))
     lamp = np.array(_SIDE_LAMP["position"])
     intensity = _SIDE_LAMP["power"] / (4.0 * math.pi)
 
@@ -450,7 +459,7 @@ def _side_lit_sphere_truth(sigma, light="sun", ball=None):
         S = irradiance / (4.0 * math.pi) * T + amb
         rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * albedo * S
         tau[live] += sg * h
-    return rad
+    return rad, -np.expm1(-tau)
 
 
 def _side_lit_error(sigma, tol, light, ball=None, skip=None):
@@ -481,6 +490,47 @@ def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     finer tolerance had turned the exact rays off (a medium now counts as dense at the grid's
     coarsest spacing)."""
     assert _side_lit_error(sigma, tol, "sun") <= tol
+
+
+@pytest.mark.parametrize("tol", [0.01, 0.003])
+def test_dim_image_within_the_tolerance(tol):
+    """A thin (sigma 4) soft-edged sphere lit from the side by a sun alone over black: a dim
+    image, its mean 0.15 of the radiance a fully lit sample scatters (what the renderer's
+    budgets are set in), where the benchmark's scenes over their sky are at 0.6.  The image's
+    error relative to its mean grows as it dims (brightness.py: with Q = R rms(alpha) / mean,
+    3.9 here); it erred 1.4 % / 0.31 % at tolerance 0.01 / 0.003 before the renderer measured Q
+    in a pre-pass and rendered at tolerance x 2 / Q.  Truth: brute-force single scattering
+    (_side_lit_sphere_truth).  Within the tolerance, the pre-pass's Q within 10 % of the
+    truth's, and the tolerance used finer than the one asked for."""
+    from fclouds import brightness
+    res = render_scene(_side_lit_sphere(4.0, tol, amb=0.0))
+    truth, alpha = _side_lit_sphere_truth_alpha(4.0, amb=0.0)
+    assert truth.max() > 0.1 and (alpha > 0.5).sum() > 300
+    q_truth = (_SIDE["albedo"] * _SIDE["E"] / (4.0 * math.pi)) * np.sqrt(np.mean(alpha ** 2)) \
+        / truth.mean()
+    assert q_truth > 1.5 * brightness.Q_MAX
+    assert abs(res.stats["brightness_q"] / q_truth - 1.0) < 0.1
+    assert res.stats["tolerance"] == tol and res.stats["tolerance_used"] < tol
+    got = rgb_of(res)
+    err = np.sqrt(np.mean((got - truth[:, None]) ** 2)) / truth.mean()
+    assert err <= tol
+
+
+def test_bright_background_keeps_the_tolerance():
+    """The same sphere with its sky over a bright background, opaque and as a transparent film
+    (measured as composited over the background: what it is seen as): a ray grid of the
+    background alone bounds the image's brightness (brightness.background_estimate), so there
+    is no pre-pass and the tolerance stands; and the transparent image composited over the
+    background is the opaque one (to float round-off)."""
+    bg = [0.5, 0.6, 0.8]
+    out = []
+    for transparent in (False, True):
+        res = render_scene(_side_lit_sphere(4.0, 0.01, background=bg, film_transparent=transparent))
+        assert res.stats["brightness_q"] is None and res.stats["prepass_seconds"] == 0.0
+        assert res.stats["tolerance_used"] == 0.01
+        out.append(res.rgba.astype(np.float64))
+    over = out[1][..., :3] + (1.0 - out[1][..., 3:]) * np.array(bg)
+    assert np.abs(over - out[0][..., :3]).max() < 1e-5
 
 
 @pytest.mark.parametrize("sigma,tol", [(200.0, 0.01), (200.0, 0.003), (20.0, 0.003)])

@@ -82,6 +82,9 @@ def cmd_render(args):
               f"rays {s['rays']}, samples {s['samples']}, "
               f"cells visited {s['cells_visited']}, culled {s['cells_culled']}, "
               f"leaves {s['leaves']}")
+        if s.get("tolerance_used", s.get("tolerance")) != s.get("tolerance"):
+            print(f"  tolerance {s['tolerance']:g} held against a dim image (brightness "
+                  f"{s['brightness_q']:.2f}): rendered at {s['tolerance_used']:.3g}")
     return 0
 
 

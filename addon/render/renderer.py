@@ -28,7 +28,7 @@ from .indexing import ranges
 from .lighting import TAU_CAP
 from .objects import compile_scene
 from .subdivision import subdivide
-from . import parallel, quadrics as qd, softedge, zscan
+from . import brightness, parallel, quadrics as qd, softedge, zscan
 from .allocator import reuse_freed_memory
 from .blas import single_threaded_blas
 
@@ -1369,13 +1369,27 @@ class _Renderer:
 
 
 def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, height=None,
-                 occluder_depth=None):
+                 occluder_depth=None, _pre_pass=False):
     """Render a normalized scene description. See docs/architecture.md.
 
     occluder_depth: optional (H, W) camera depths of opaque geometry rendered elsewhere (e.g. the
-    Blender scene): each ray ends there, so only what lies in front of it is in the result."""
+    Blender scene): each ray ends there, so only what lies in front of it is in the result.
+    The tolerance is held against the image's brightness (brightness.py: a pre-pass where the
+    image may be dim; _pre_pass: this is it, its light grids at most PRE_GRID_NODES nodes)."""
     with single_threaded_blas(), reuse_freed_memory():
         r = _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth)
+        if _pre_pass:
+            if r._rig_args is not None:
+                q = r._rig_args[3]
+                q["light_grid_nodes"] = min(q.get("light_grid_nodes", 6e6), brightness.PRE_GRID_NODES)
+            return r.run()                      # in threads: it is small
+        scaled, info = _for_brightness(r, scene, base_dir, cancel, occluder_depth)
+        if scaled is not scene:
+            t_start = r.t_start                 # the render's time includes the pre-pass
+            scene = scaled
+            r = _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth)
+            r.t_start = t_start
+        r._stats.update(info)
         if parallel.wanted(r.st.parallel, r.threads, r.camera.width * r.camera.height * r.st.spp):
             out = _Output(r.st, r.camera)
             args = (scene, base_dir, width, height, occluder_depth)
@@ -1383,3 +1397,39 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
             if stats is not None:
                 return r.finish(out, stats, mode="processes")
         return r.run()
+
+
+def _for_brightness(r, scene, base_dir, cancel, occluder_depth):
+    """(scene, counters): the scene at the tolerance its image's brightness asks for
+    (brightness.py; the scene itself when that is its own) and what decided it."""
+    t0 = time.perf_counter()
+    tol = r.st.tol
+    info = {"tolerance": tol, "tolerance_used": tol, "brightness_q": None, "prepass_seconds": 0.0}
+    if r.exact:
+        return scene, info                      # closed forms: round-off whatever the tolerance
+    R = brightness.source_radiance(r.cscene, scene.get("lights"))
+    if R <= 0.0:
+        return scene, info
+    m_lo, covered = brightness.background_estimate(r.camera, r.cscene, r.atm, r.st.background,
+                                                   r.occluder)
+    if m_lo > 0.0 and R * math.sqrt(covered) / m_lo <= brightness.Q_MAX:
+        return scene, info                    # the background alone keeps Q low enough
+    cam = r.camera
+    W, H = cam.width, cam.height
+    h, w = brightness.pre_pass_size(W, H)
+    occ = None
+    if occluder_depth is not None:
+        ys = np.minimum(((np.arange(h) + 0.5) * (H / h)).astype(np.int64), H - 1)
+        xs = np.minimum(((np.arange(w) + 0.5) * (W / w)).astype(np.int64), W - 1)
+        occ = np.asarray(occluder_depth)[np.ix_(ys, xs)]
+    pre = dict(scene, render=dict(scene.get("render") or {}, samples_per_pixel=1,
+                                  tolerance=max(tol, brightness.PRE_TOLERANCE)))
+    res = render_scene(pre, base_dir, None, cancel, w, h, occ, _pre_pass=True)
+    q = brightness.measure_q(res.rgba, R, r.st.background if r.st.film_transparent else None)
+    s = brightness.scale_for(q)
+    info.update(brightness_q=q, prepass_seconds=time.perf_counter() - t0)
+    if s >= 1.0:
+        return scene, info
+    used = max(tol * s, 1e-6)
+    info["tolerance_used"] = used
+    return dict(scene, render=dict(scene.get("render") or {}, tolerance=used)), info
