@@ -11,7 +11,7 @@ import numpy as np
 
 from fclouds import scene as sc
 
-from reference import look_at, trs  # noqa: F401  (scene helpers, shared with test_render)
+from reference import look_at
 
 
 # ---------------------------------------------------------------------------------- scenes

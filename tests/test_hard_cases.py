@@ -28,7 +28,8 @@ from fclouds import scene as sc
 import hardcase_truth as ht
 from hardcase_truth import (alpha_of, assert_sane, chord_by_roots, ellipsoid, ellipsoid_chord,
                             ellipsoid_interval, make_scene, ortho, persp, pixel_rays, rel_rmse,
-                            rgba_from_alpha, trs)
+                            rgba_from_alpha)
+from reference import trs
 
 TOLS = (1e-2, 1e-3, 1e-4)
 F32_SLACK = 2e-6          # float32 rounding of the output: "non-increasing" up to this
