@@ -498,8 +498,9 @@ def test_dim_image_within_the_tolerance(tol):
     image, its mean 0.15 of the radiance a fully lit sample scatters (what the renderer's
     budgets are set in), where the benchmark's scenes over their sky are at 0.6.  The image's
     error relative to its mean grows as it dims (brightness.py: with Q = R rms(alpha) / mean,
-    3.9 here); it erred 1.4 % / 0.31 % at tolerance 0.01 / 0.003 before the renderer measured Q
-    in a pre-pass and rendered at tolerance x 2 / Q.  Truth: brute-force single scattering
+    3.9 here); it erred 1.7 % / 0.63 % at tolerance 0.01 / 0.003 (0.88 % / 0.26 % now) before
+    the renderer measured Q in a pre-pass and rendered at tolerance x 2 / Q.  Truth: brute-force
+    single scattering
     (_side_lit_sphere_truth).  Within the tolerance, the pre-pass's Q within 10 % of the
     truth's, and the tolerance used finer than the one asked for."""
     from fclouds import brightness

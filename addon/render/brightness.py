@@ -14,7 +14,7 @@ a sphere lit from the side over black: the error at tolerance 0.01 and 0.003 was
 times the tolerance.  Q is small where a bright background fills the frame (the benchmark's
 scenes over their sky: 0.35 to 0.8), large where the media are seen against black (the
 benchmark's target over black: 3.7, 0.85 % off at tolerance 0.01; the demo 2.9, 1.05 %; the
-sphere 3.9, 1.4 %).  Where Q may exceed Q_MAX the renderer estimates it from a pre-pass (the
+sphere 3.9, 1.7 %).  Where Q may exceed Q_MAX the renderer estimates it from a pre-pass (the
 scene at 1/8 of the resolution, at most about 48 x 48 pixels, at least 24 a side, tolerance 0.1,
 light grids of at most PRE_GRID_NODES nodes, in threads)
 and renders at the tolerance times Q_MAX / Q, rounded down to a quarter octave (the same image
