@@ -570,23 +570,25 @@ def test_point_light_inside_a_dense_medium():
     assert np.all(np.isfinite(near)) and near.min() >= 0 and near.sum() > 2 * want.sum()
 
 
-@pytest.mark.parametrize("sigma,tol", [(200.0, 0.01), (20.0, 0.003)])
+@pytest.mark.parametrize("sigma,tol", [(200.0, 0.01), (20.0, 0.01), (20.0, 0.003)])
 def test_dense_sphere_shadowed_by_an_opaque_ball_within_the_tolerance(sigma, tol):
     """The sun-lit sphere with an opaque ball (radius 0.55, outside the view and outside the
     sphere's box) between the sun and the upper part of its lit side: within the tolerance of
-    brute force (its shadow rays stop at the ball), the pixels near the ball's shadow's edge left
-    out (those where the truth with a ball 0.05 smaller and 0.05 larger differ: a hard shadow's
-    edge inside a dense medium is sharper than the camera rays' steps; 32 and 68 of 1024).
-    Before, the light grids, which sample opaque objects inside the volumes' box only, left the
-    ball's shadow out (25 / 24 % off away from the edge), and exact shadow rays were off in
-    scenes with opaque objects."""
+    brute force (its shadow rays stop at the ball), the ball's shadow's edge included (the
+    pixels where the truth with a ball 0.05 smaller and 0.05 larger differ).  Before, the light
+    grids, which sample opaque objects inside the volumes' box only, left the ball's shadow out
+    (25 / 24 % off away from the edge), and exact shadow rays were off in scenes with opaque
+    objects; then the edge, a step function of the light along the camera rays inside a dense
+    medium, erred 0.60 / 1.5 / 0.84 % at (sigma, tolerance) (200, 0.01) / (20, 0.01) / (20,
+    0.003): a step's one light sample stood for all of it, lit or shadowed (now the steps either
+    side of such an edge take the light at 4 points across them, _Renderer._shadow_edges)."""
     r = _SIDE_BALL["radius"]
     edge = np.abs(_side_lit_sphere_truth(sigma, "sun", r - 0.05)
                   - _side_lit_sphere_truth(sigma, "sun", r + 0.05)) > 1e-3
-    assert edge.sum() < 100
+    assert 10 < edge.sum() < 100
     shade = _side_lit_sphere_truth(sigma, "sun", r) < 0.9 * _side_lit_sphere_truth(sigma, "sun")
     assert (shade & ~edge).sum() >= 20                   # the ball's shadow, away from its edge
-    assert _side_lit_error(sigma, tol, "sun", r, skip=edge) <= tol
+    assert _side_lit_error(sigma, tol, "sun", r) <= tol
 
 
 # -------------------------------------------------------------------------------------------------

@@ -41,6 +41,7 @@ LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
+SHADOW_EDGE_SUBSTEPS = 4        # light samples across a step a hard shadow's edge crosses
 
 
 class RenderResult:
@@ -1226,6 +1227,68 @@ class _Renderer:
             sub, _ = softedge.pass_mean(Fg, ub, obj.edge, with_misfit=False)
             s[gr, gc] = (sub * (np.arange(N)[None, :] < n[:, None])).sum(axis=1) / n
 
+    def _shadow_edges(self, obj, rows, tl, bnd, sg, S, ctx, rig):
+        """The light of the steps either side of a hard shadow's edge (an opaque object's)
+        taken at SHADOW_EDGE_SUBSTEPS points across each step, weighted by the step's own
+        transmittance (S updated in place).  Such an edge lies between neighbouring samples
+        whose light differs by more than any medium explains: the optical depth toward a light
+        changes by at most the largest extinction times the distance between the samples, so
+        their light (in-scatter but the unoccluded sky) can fall by at most that factor -- and a
+        step's midpoint sample stands for the whole step, lit or shadowed, across such an edge
+        (the exponential of the decay correction cannot follow a step).  Pairs that fall so are
+        kept where an opaque object shadows one sample from a light and not the other."""
+        m, C = sg.shape
+        f32 = np.float32
+        q = S.sum(axis=2) - f32(rig.ambient.sum())       # the unoccluded sky does not fall
+        dl = np.take(ctx["dlen"], rows)
+        dx = (tl[:, 1:] - tl[:, :-1]) * dl[:, None]
+        smax = obj.sigma0 * _texture_max(obj)
+        lo = np.minimum(q[:, 1:], q[:, :-1])
+        hi = np.maximum(q[:, 1:], q[:, :-1])
+        seen = ctx["film"].T[rows] > self.st.eps
+        jump = ((sg[:, 1:] > 0) & (sg[:, :-1] > 0) & seen[:, None]
+                & (lo < f32(0.8) * np.exp(-smax * dx).astype(f32) * hi))
+        ri, ci = np.nonzero(jump)
+        if len(ri) == 0:
+            return
+        # only an opaque object's shadow makes such an edge: the two samples' shadow rays differ
+        # in whether they meet one (a medium's own terminator is left to the decay correction)
+        o, d = np.take(ctx["origins"], rows[ri], axis=0), np.take(ctx["dirs"], rows[ri], axis=0)
+        p0 = o + tl[ri, ci, None] * d
+        p1 = o + tl[ri, ci + 1, None] * d
+        differ = np.zeros(len(ri), dtype=bool)
+        for e in rig.entries:
+            if e["kind"] == "sun":
+                ends = [(p, np.broadcast_to(-e["dir"], p.shape), np.full(len(p), np.inf))
+                        for p in (p0, p1)]
+            elif e["kind"] == "point":
+                ends = []
+                for p in (p0, p1):
+                    v = e["pos"] - p
+                    dist = np.linalg.norm(v, axis=1)
+                    ends.append((p, v / np.maximum(dist, 1e-300)[:, None], dist))
+            else:
+                continue
+            differ |= self._occluded(*ends[0]) != self._occluded(*ends[1])
+        ri, ci = ri[differ], ci[differ]
+        if len(ri) == 0:
+            return
+        key = np.unique(np.concatenate([ri * C + ci, ri * C + ci + 1]))
+        r_, c_ = key // C, key % C
+        M = SHADOW_EDGE_SUBSTEPS
+        a, b = bnd[r_, c_], bnd[r_, c_ + 1]
+        x = (np.arange(M) + 0.5) / M
+        tsub = a[:, None] + x[None, :] * (b - a)[:, None]
+        Ssub = rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
+                                  np.repeat(rows[r_], M), tsub.ravel(), *obj.phase,
+                                  cache=ctx["light_cache"]).reshape(len(r_), M, 3)
+        self.stats["samples"] += len(r_) * (M - 1)
+        # sub-step j's share of the step's opacity (the medium even across the step)
+        tau = (sg[r_, c_] * ((b - a) * dl[r_])).astype(np.float64)[:, None]
+        w = np.exp(-tau * np.arange(M)[None, :] / M)
+        w /= w.sum(axis=1, keepdims=True)
+        S[r_, c_] = np.einsum("nj,njc->nc", w, Ssub).astype(f32)
+
     def _sample_object(self, oi, rc, rows, full, ts, bnd, ctx, sigma, j, sel):
         """Extinction and source of one volume at the steps of rows: added into sigma, j
         (float32: sampling errors are far above its round-off)."""
@@ -1353,6 +1416,8 @@ class _Renderer:
                                                                   rr[a_, c_])
                 Sn *= fac[..., None]
                 S[need] = Sn
+            if self.cscene.surfaces and C > 1 and len(lit):
+                self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig)
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
             ji = alb * (sg[..., None] * st.ambient.astype(f32))
