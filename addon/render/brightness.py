@@ -10,7 +10,7 @@ opacity.  So the image's relative error scales with
     Q = R * rms(alpha) / mean(RGB)
 
 -- measured on the benchmark's target, demo and wispy shell over their sky and over black, and
-a sphere lit from the side over black: the error at tolerance 0.01 and 0.003 was 0.20 to 0.42 Q
+a sphere lit from the side over black: the error at tolerance 0.01 and 0.003 was 0.20 to 0.43 Q
 times the tolerance.  Q is small where a bright background fills the frame (the benchmark's
 scenes over their sky: 0.35 to 0.8), large where the media are seen against black (the
 benchmark's target over black: 3.7, 0.85 % off at tolerance 0.01; the demo 2.9, 1.05 %; the
@@ -36,8 +36,9 @@ import math
 import numpy as np
 
 from .quadrics import box_span
+from .zscan import Film, RayCoefficients
 
-#: the Q above which the tolerance is scaled (the error measured at most 0.42 Q x tolerance)
+#: the Q above which the tolerance is scaled (the error measured at most 0.43 Q x tolerance)
 Q_MAX = 2.0
 #: the smallest scale of the tolerance
 MIN_SCALE = 1.0 / 32.0
@@ -48,8 +49,9 @@ PRE_SIDE = 48
 PRE_MIN = 24
 PRE_TOLERANCE = 0.1
 PRE_GRID_NODES = 2e5
-#: rays of the background estimate, at most; volumes with more perturbations than this are
-#: taken as their box there (their hull would cost more than it saves: 28 ms for 1000)
+#: rays of the background estimate, at most; volumes with more perturbations than this count
+#: their bulges by their supports' screen rectangles there, not their chords along the rays
+#: (1000 chords a ray cost 28 ms)
 BACKGROUND_RAYS = (32, 18)
 HULL_MAX_PERTURBATIONS = 64
 
@@ -90,8 +92,7 @@ def background_estimate(camera, cscene, atm, background, occluder=None):
     """(mean radiance the pixels that see no object add, the fraction of pixels that may see
     one), from a coarse grid of rays: a ray meeting a volume's hull or a surface's box counts
     as seeing it (its pixel adds something >= 0), the others see the background through the
-    atmosphere (a
-    transparent film's image as composited over it, see measure_q)."""
+    atmosphere (a transparent film's image as composited over it, see measure_q)."""
     W, H = camera.width, camera.height
     nx, ny = min(W, BACKGROUND_RAYS[0]), min(H, BACKGROUND_RAYS[1])
     xs = (np.arange(nx) + 0.5) * (W / nx)
@@ -104,9 +105,7 @@ def background_estimate(camera, cscene, atm, background, occluder=None):
         meets = (t1 >= np.maximum(t0, 0.0)) & (t0 <= camera.far)
         if obj.kind == "volume":
             # where its F <= 0 can be: the base quadric's chord and its bulges' (their chords
-            # along the rays, or the screen rectangles of their supports' boxes when there are
-            # many: 1000 chords per ray cost 28 ms)
-            from .zscan import RayCoefficients
+            # along the rays, or their supports' screen rectangles when there are many)
             many = obj.npert > HULL_MAX_PERTURBATIONS
             rc = RayCoefficients(obj, o, d, np.arange(0 if many else obj.npert), hull_only=True)
             hull = (rc.clip1 >= np.maximum(rc.clip0, 0.0)) & (rc.clip0 <= camera.far)
@@ -121,7 +120,6 @@ def background_estimate(camera, cscene, atm, background, occluder=None):
     free = np.nonzero(~covered)[0]
     value = np.zeros(len(x))
     if len(free):
-        from .zscan import Film
         film = Film(o[free], d[free], atm)
         film.finish(camera.far, np.asarray(background, dtype=np.float64), False)
         value[free] = np.mean(film.rgb, axis=1)

@@ -1487,8 +1487,7 @@ def _for_brightness(r, scene, base_dir, cancel, occluder_depth):
         ys = np.minimum(((np.arange(h) + 0.5) * (H / h)).astype(np.int64), H - 1)
         xs = np.minimum(((np.arange(w) + 0.5) * (W / w)).astype(np.int64), W - 1)
         occ = np.asarray(occluder_depth)[np.ix_(ys, xs)]
-    pre = dict(scene, render=dict(scene.get("render") or {}, samples_per_pixel=1,
-                                  tolerance=max(tol, brightness.PRE_TOLERANCE)))
+    pre = _with_render(scene, samples_per_pixel=1, tolerance=max(tol, brightness.PRE_TOLERANCE))
     res = render_scene(pre, base_dir, None, cancel, w, h, occ, _pre_pass=True)
     q = brightness.measure_q(res.rgba, R, r.st.background if r.st.film_transparent else None)
     s = brightness.scale_for(q)
@@ -1497,4 +1496,9 @@ def _for_brightness(r, scene, base_dir, cancel, occluder_depth):
         return scene, info
     used = max(tol * s, 1e-6)
     info["tolerance_used"] = used
-    return dict(scene, render=dict(scene.get("render") or {}, tolerance=used)), info
+    return _with_render(scene, tolerance=used), info
+
+
+def _with_render(scene, **settings):
+    """The scene (a shallow copy) with these render settings changed."""
+    return dict(scene, render=dict(scene.get("render") or {}, **settings))
