@@ -170,4 +170,6 @@ def _default_render(scene, cancel):
         from .render import render_scene, scene as fc_scene
     except ImportError:          # imported as a plain module (tests): the fclouds package
         from fclouds import render_scene, scene as fc_scene
-    return render_scene(fc_scene.validate(scene), cancel=cancel).rgba
+    # a preview at its own tolerance: the brightness pre-pass (brightness.py) would cost about
+    # what the small first passes do (a 60x34 pass, a 42x24 pre-pass) where the world is dark
+    return render_scene(fc_scene.validate(scene), cancel=cancel, hold_brightness=False).rgba

@@ -110,3 +110,21 @@ def test_real_renderer_first_pass():
     assert f.level == 1 and f.rgba.shape == (90, 160, 4) and np.isfinite(f.rgba).all()
     assert [lv for gen, lv, st in sch.log if st == "done"] == [8, 4, 2, 1]
     sch.stop()
+
+
+def test_viewport_passes_are_previews_at_their_own_tolerance():
+    """The scheduler's renders keep the scene's tolerance even over a dark world (no brightness
+    pre-pass, which costs about what its small first passes do): the default render is
+    render_scene(hold_brightness=False), while a final render of the same dim scene goes finer."""
+    from addon import viewport
+    from fclouds import render_scene, scene as fc_scene
+    spec = g.generate("CUMULUS_MEDIOCRIS", seed=1)
+    scene = dict(scaled_scene(g.preview_scene(spec, 160, 90), 2), background=[0.0, 0.0, 0.0])
+    scene["lights"] = [li for li in scene["lights"] if li["type"] != "ambient"]
+    norm = fc_scene.validate(scene)
+    held = render_scene(norm)
+    assert held.stats["tolerance_used"] < held.stats["tolerance"]       # a dim image
+    own = render_scene(norm, hold_brightness=False)
+    assert own.stats["prepass_seconds"] == 0.0 and own.stats["tolerance_used"] == own.stats["tolerance"]
+    got = viewport._default_render(scene, lambda: False)
+    assert np.array_equal(got, own.rgba) and not np.array_equal(got, held.rgba)

@@ -1434,13 +1434,15 @@ class _Renderer:
 
 
 def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, height=None,
-                 occluder_depth=None, _pre_pass=False):
+                 occluder_depth=None, hold_brightness=True, _pre_pass=False):
     """Render a normalized scene description. See docs/architecture.md.
 
     occluder_depth: optional (H, W) camera depths of opaque geometry rendered elsewhere (e.g. the
     Blender scene): each ray ends there, so only what lies in front of it is in the result.
-    The tolerance is held against the image's brightness (brightness.py: a pre-pass where the
-    image may be dim; _pre_pass: this is it, its light grids at most PRE_GRID_NODES nodes)."""
+    hold_brightness: hold the tolerance against the image's brightness (brightness.py: a
+    pre-pass where the image may be dim, then a finer tolerance where it is); False renders at
+    the tolerance as given (previews: the viewport's passes).  _pre_pass: this render is that
+    pre-pass (its light grids at most PRE_GRID_NODES nodes)."""
     with single_threaded_blas(), reuse_freed_memory():
         r = _Renderer(scene, base_dir, progress, cancel, width, height, occluder_depth)
         if _pre_pass:
@@ -1448,7 +1450,8 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
                 q = r._rig_args[3]
                 q["light_grid_nodes"] = min(q.get("light_grid_nodes", 6e6), brightness.PRE_GRID_NODES)
             return r.run()                      # in threads: it is small
-        scaled, info = _for_brightness(r, scene, base_dir, cancel, occluder_depth)
+        scaled, info = (_for_brightness(r, scene, base_dir, cancel, occluder_depth)
+                        if hold_brightness else (scene, _tolerance_info(r.st.tol)))
         if scaled is not scene:
             t_start = r.t_start                 # the render's time includes the pre-pass
             scene = scaled
@@ -1469,7 +1472,7 @@ def _for_brightness(r, scene, base_dir, cancel, occluder_depth):
     (brightness.py; the scene itself when that is its own) and what decided it."""
     t0 = time.perf_counter()
     tol = r.st.tol
-    info = {"tolerance": tol, "tolerance_used": tol, "brightness_q": None, "prepass_seconds": 0.0}
+    info = _tolerance_info(tol)
     if r.exact:
         return scene, info                      # closed forms: round-off whatever the tolerance
     R = brightness.source_radiance(r.cscene, scene.get("lights"))
@@ -1497,6 +1500,11 @@ def _for_brightness(r, scene, base_dir, cancel, occluder_depth):
     used = max(tol * s, 1e-6)
     info["tolerance_used"] = used
     return _with_render(scene, tolerance=used), info
+
+
+def _tolerance_info(tol):
+    """The counters of a render at its own tolerance (no pre-pass)."""
+    return {"tolerance": tol, "tolerance_used": tol, "brightness_q": None, "prepass_seconds": 0.0}
 
 
 def _with_render(scene, **settings):
