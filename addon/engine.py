@@ -130,6 +130,15 @@ def _border_window(scene, W, H):
     return x0, H - yb1, x1 - x0, yb1 - yb0
 
 
+def dim_image_note(stats):
+    """' | dim image: ...' when the renderer held the tolerance against a dim image by rendering
+    at a finer one (its brightness pre-pass, docs/quality.md), else ''."""
+    tol, used = stats.get("tolerance"), stats.get("tolerance_used")
+    if tol is None or used is None or not used < tol:
+        return ""
+    return f" | dim image: tolerance {tol:g} held at {used:.3g}"
+
+
 def render_frame(depsgraph, size=None, window=None, progress=None, cancel=None,
                  with_occluders=None):
     """Sync + render. Returns (result, scene_dict). ``window`` crops (x0, y0 top, w, h)."""
@@ -342,7 +351,7 @@ class FunctionalCloudsRenderEngine(bpy.types.RenderEngine):
         self._write(result, rx, ry, rw, rh, W, H, window, scene)
         n = len(data["objects"])
         self.update_stats("", f"Functional Clouds | {n} cloud{'s' * (n != 1)} | "
-                              f"{time.perf_counter() - t0:.2f} s")
+                              f"{time.perf_counter() - t0:.2f} s" + dim_image_note(result.stats))
 
     def _write(self, result, rx, ry, rw, rh, W, H, window, scene):
         # with a border, Blender's render result is the border rectangle (placed into the

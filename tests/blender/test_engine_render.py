@@ -25,6 +25,20 @@ def test_passes_match_standalone_render(render_result):
     assert r["row_coverage_engine"] == pytest.approx(r["row_coverage_render"], abs=0.05)
 
 
+def test_stats_line_says_when_a_dim_image_went_finer(render_result):
+    """With the world black (no sky light, a transparent film over black) the cloud is a dim
+    image (brightness.py): the renderer holds the tolerance by rendering at a finer one, and
+    what the engine adds to Blender's stats line after the render says so, with both
+    tolerances; over the scene's own sky-lit world it renders at its tolerance and adds
+    nothing."""
+    r = render_result
+    assert r["tolerance_used"] == r["tolerance"] and r["stats_note"] == ""
+    assert r["dim_background"] == [0.0, 0.0, 0.0]
+    assert r["dim_tolerance_used"] < r["dim_tolerance"] == r["tolerance"]
+    assert r["dim_note"] == (f" | dim image: tolerance {r['dim_tolerance']:g} held at "
+                             f"{r['dim_tolerance_used']:.3g}")
+
+
 def test_resolution_percentage_and_border(render_result):
     r = render_result
     assert r["half_shape"] == [16, 24]

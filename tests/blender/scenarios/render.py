@@ -102,6 +102,10 @@ out["depth_empty_ok"] = bool(np.all(depth[~fin] >= 1e9))
 out["alpha_max"] = float(rgba[..., 3].max())
 out["alpha_min"] = float(rgba[..., 3].min())
 out["tolerance"] = float(data["render"]["tolerance"])
+out["tolerance_used"] = float(res.stats["tolerance_used"])
+# what the engine appends to its stats line after the render (RenderEngine.update_stats cannot
+# be wrapped from Python: it is RNA's)
+out["stats_note"] = eng.dim_image_note(res.stats)
 out["trans_alpha"] = float(np.abs(trans - (1 - rgba[..., 3])).max())
 # flipped rows would put the cloud's top at the bottom: compare per-row coverage
 out["row_coverage_engine"] = rgba[..., 3].sum(1).round(3).tolist()
@@ -130,6 +134,23 @@ outside = bord.copy()
 outside[16:32, 12:36] = 0
 out["border_outside_max"] = float(outside.max())
 scene.render.use_border = False
+
+# ---- a dim image: the world black (no sky light, nothing behind the film) ---------------------
+old_world = tuple(scene.world.color)
+scene.world.color = (0.0, 0.0, 0.0)
+strengths = []                  # Blender 5 worlds keep their colour in a Background node
+for n in (scene.world.node_tree.nodes if getattr(scene.world, "node_tree", None) else []):
+    if n.bl_idname == "ShaderNodeBackground":
+        strengths.append((n, n.inputs["Strength"].default_value))
+        n.inputs["Strength"].default_value = 0.0
+dim, dim_data = eng.render_frame(bpy.context.evaluated_depsgraph_get())
+out["dim_background"] = dim_data["background"]
+out["dim_tolerance"] = float(dim.stats["tolerance"])
+out["dim_tolerance_used"] = float(dim.stats["tolerance_used"])
+out["dim_note"] = eng.dim_image_note(dim.stats)
+scene.world.color = old_world
+for n, v in strengths:
+    n.inputs["Strength"].default_value = v
 
 # ---- cancel -------------------------------------------------------------------------------
 t0 = time.perf_counter()
