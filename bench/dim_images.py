@@ -53,7 +53,7 @@ def main(argv=None):
     ap.add_argument("--runs", type=int, default=3)
     a = ap.parse_args(argv)
     W, H = a.size
-    print(f"| scene | tolerance | Q | tolerance used | held: s / error | as given: s / error |")
+    print("| scene | tolerance | Q | tolerance used | held: s / error | as given: s / error |")
     print("|---|---|---|---|---|---|")
     for name in a.scenes.split(","):
         ref = render_scene(over_black(name, W, H, tolerance=1e-4, max_step=0.005),
