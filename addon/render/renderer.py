@@ -1254,22 +1254,19 @@ class _Renderer:
         # only an opaque object's shadow makes such an edge: the two samples' shadow rays differ
         # in whether they meet one (a medium's own terminator is left to the decay correction)
         o, d = np.take(ctx["origins"], rows[ri], axis=0), np.take(ctx["dirs"], rows[ri], axis=0)
-        p0 = o + tl[ri, ci, None] * d
-        p1 = o + tl[ri, ci + 1, None] * d
-        differ = np.zeros(len(ri), dtype=bool)
+        n = len(ri)
+        p = np.concatenate([o + tl[ri, ci, None] * d, o + tl[ri, ci + 1, None] * d])
+        differ = np.zeros(n, dtype=bool)
         for e in rig.entries:
             if e["kind"] == "sun":
-                ends = [(p, np.broadcast_to(-e["dir"], p.shape), np.full(len(p), np.inf))
-                        for p in (p0, p1)]
+                toward, dist = np.broadcast_to(-e["dir"], p.shape), np.full(len(p), np.inf)
             elif e["kind"] == "point":
-                ends = []
-                for p in (p0, p1):
-                    v = e["pos"] - p
-                    dist = np.linalg.norm(v, axis=1)
-                    ends.append((p, v / np.maximum(dist, 1e-300)[:, None], dist))
+                away, _, dist = rig._point_geometry(e, p)
+                toward = -away
             else:
                 continue
-            differ |= self._occluded(*ends[0]) != self._occluded(*ends[1])
+            hit = self._occluded(p, toward, dist)          # both samples of each pair at once
+            differ |= hit[:n] != hit[n:]
         ri, ci = ri[differ], ci[differ]
         if len(ri) == 0:
             return
