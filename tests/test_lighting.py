@@ -310,3 +310,81 @@ def test_ramp_color():
     np.testing.assert_allclose(ramp_color(spec, np.array([0.25, 0.75, 2.0])),
                                [[0.5, 0, 0], [1, 0.5, 0.5], [1, 1, 1]])
     np.testing.assert_allclose(ramp_color([0.1, 0.2, 0.3], np.zeros(2)), [[0.1, 0.2, 0.3]] * 2)
+
+
+def _ball_tau(p, d, dist, sigma0):
+    """Int sigma0 (1 - |x|^2)^2 over x = p + t d, t in [0, dist] inside the unit ball (d unit):
+    the polynomial integrated exactly."""
+    out = np.zeros(len(p))
+    for i in range(len(p)):
+        b, c = float(p[i] @ d[i]), float(p[i] @ p[i])
+        disc = b * b - c + 1.0
+        if disc <= 0:
+            continue
+        t0, t1 = max(-b - math.sqrt(disc), 0.0), min(-b + math.sqrt(disc), dist[i])
+        if t1 <= t0:
+            continue
+        one_minus_q = np.polynomial.Polynomial([1.0 - c, -2.0 * b, -1.0])
+        F = (one_minus_q ** 2).integ()
+        out[i] = sigma0 * (F(t1) - F(t0))
+    return out
+
+
+def test_marched_optical_depth_is_the_integral_and_hands_over_to_the_grid():
+    """Textured media's exact shadow rays (lighting.marched_optical_depth) on a smooth ball,
+    sigma = sigma0 (1 - r^2)^2, against its exact line integral: the midpoint rule with steps h
+    errs by at most L h^2 max|sigma''| / 24 <= h^2 sigma0 (L <= 2, |sigma''| <= 12 sigma0) -
+    for segments of either end (suns: dist inf), marching to the end of the box or to dist.  A
+    ray that has gathered the cap (16: no light) may stop there.  With rest (the light's grid)
+    trusted at the first chunk's end, the ray marches 8 steps and adds what rest gives: here the
+    exact remainder, so the sum is still the integral and at most 8 densities a ray were
+    evaluated; rest never trusted: the plain march."""
+    from fclouds.lighting import marched_optical_depth
+    rng = np.random.default_rng(3)
+    sigma0, h = 6.0, 0.01
+    box = (np.full(3, -1.0), np.full(3, 1.0))
+    p = rng.uniform(-1, 1, (300, 3))
+    p = p[np.einsum("ij,ij->i", p, p) < 1.0][:150]
+    d = rng.normal(size=p.shape)
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    dist = rng.uniform(0.05, 2.5, len(p))
+    dist[::3] = np.inf
+    calls = []
+
+    def dens(x):
+        calls.append(len(x))
+        r2 = np.einsum("ij,ij->i", x, x)
+        return sigma0 * np.maximum(1.0 - r2, 0.0) ** 2
+
+    want = _ball_tau(p, d, dist, sigma0)
+    assert (want > 1.0).sum() > 30 and (want < 0.1).sum() > 5
+    got = marched_optical_depth(dens, p, d, dist, h, box)
+    assert np.all(np.abs(got - want) <= h * h * sigma0 + 1e-12)
+
+    # a sun (one direction) whose grid is trusted from the first chunk's end on: 8 steps
+    # marched, the rest read (here the exact remainder)
+    from fclouds.quadrics import box_span
+    sun = np.broadcast_to(d[0], p.shape)
+    inf = np.full(len(p), np.inf)
+
+    def rest(x):
+        return _ball_tau(x, np.broadcast_to(d[0], x.shape), np.full(len(x), np.inf), sigma0), \
+            np.ones(len(x), dtype=bool)
+    on = box_span(p, sun, *box)[1] > 8 * h        # rays still in the box after their first chunk
+    calls.clear()
+    got2 = marched_optical_depth(dens, p[on], sun[on], inf[on], h, box, rest=rest)
+    assert sum(calls) <= 8 * on.sum()
+    want2 = _ball_tau(p[on], sun[on], inf[on], sigma0)
+    assert on.sum() > 50 and np.all(np.abs(got2 - want2) <= h * h * sigma0 + 1e-9)
+
+    got3 = marched_optical_depth(dens, p, d, dist, h, box,
+                                 rest=lambda x: (np.full(len(x), 1e9), np.zeros(len(x), dtype=bool)))
+    assert np.array_equal(got3, got)
+
+    # dense: a march may stop once it holds the cap
+    dense = marched_optical_depth(lambda x: 10.0 * dens(x), p, d, dist, h, box)
+    deep = 10.0 * want > 17.0
+    assert deep.sum() > 10
+    assert np.all(dense[deep] >= 16.0)
+    ok = 10.0 * want < 15.0
+    assert np.all(np.abs(dense[ok] - 10.0 * want[ok]) <= 10.0 * h * h * sigma0 + 1e-9)

@@ -11,6 +11,7 @@ import pytest
 
 from fclouds import render_scene
 from fclouds import scene as sc
+from fclouds.textures import make_texture
 
 from reference import look_at, pixel_rays
 
@@ -383,14 +384,22 @@ _SIDE_LAMP = dict(position=(4.0, 1.5, 0.5), power=400.0)     # a point light to 
 _SIDE_BALL = dict(centre=(-2.25, -0.81, 0.55), radius=0.55)
 
 
-def _side_lit_sphere(sigma, tol, light="sun", ball=None, amb=_SIDE["amb"], **extra):
-    """ball: the radius of _SIDE_BALL (None: no ball); amb: the sky's (ambient) radiance; extra:
-    top-level keys (background, film_transparent)."""
+# a noise texture on the sphere's density: cells of 1/8 (its 32^3 tile over 4 units), finer than
+# the light grid's (0.1 across at the coarsest) and optically thick at sigma 20 and up
+_SIDE_TEX = {"type": "noise", "seed": 3, "frequency": 4.0, "octaves": 3, "resolution": 32}
+
+
+def _side_lit_sphere(sigma, tol, light="sun", ball=None, amb=_SIDE["amb"], textured=False, **extra):
+    """ball: the radius of _SIDE_BALL (None: no ball); amb: the sky's (ambient) radiance;
+    textured: the density times _SIDE_TEX; extra: top-level keys (background,
+    film_transparent)."""
     cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
            "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
     sph = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
            "material": {"type": "volume", "density": sigma, "edge": _SIDE["edge"],
                         "albedo": [_SIDE["albedo"]] * 3, "phase_g": 0.0}}
+    if textured:
+        sph["material"]["texture"] = dict(_SIDE_TEX)
     lamp = ({"type": "sun", "direction": _SIDE_SUN.tolist(), "irradiance": _SIDE["E"]}
             if light == "sun" else
             {"type": "point", "position": list(_SIDE_LAMP["position"]), "power": _SIDE_LAMP["power"]})
@@ -414,20 +423,23 @@ def _side_lit_sphere_truth(sigma, light="sun", ball=None, amb=_SIDE["amb"]):
 
 
 @functools.lru_cache(maxsize=None)
-def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]):
+def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"], textured=False,
+                                 h=0.002):
     """(radiance, opacity) per pixel of _side_lit_sphere by the brute force of
     _side_lit_sphere_truth (opacity 1 - exp(-tau) along the camera ray: its optical depth by the
-    same steps, to 14 at most)."""
+    same steps, to 14 at most); textured: the density times the texture (sampled as the
+    renderer defines it, fclouds.textures), steps of h."""
     edge, E, albedo = (_SIDE[k] for k in ("edge", "E", "albedo"))
     lamp = np.array(_SIDE_LAMP["position"])
     intensity = _SIDE_LAMP["power"] / (4.0 * math.pi)
+    tex = make_texture(_SIDE_TEX).sample if textured else None
 
     def sig(p):
-        return sigma * np.clip((1.0 - np.einsum("...j,...j->...", p, p)) / edge, 0.0, 1.0)
+        s = sigma * np.clip((1.0 - np.einsum("...j,...j->...", p, p)) / edge, 0.0, 1.0)
+        return s if tex is None else s * tex(p.reshape(-1, 3)).reshape(p.shape[:-1])
 
     o, d, _ = pixel_rays(_side_lit_sphere(sigma, 0.01, light)["camera"])
     t0, t1 = _sphere_chord(o, d)
-    h = 0.002
     rad, tau = np.zeros(len(o)), np.zeros(len(o))
     for k in range(int(np.ceil(np.max(np.where(np.isfinite(t0), t1 - t0, 0.0)) / h))):
         t = t0 + (k + 0.5) * h
@@ -462,12 +474,13 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
     return rad, -np.expm1(-tau)
 
 
-def _side_lit_error(sigma, tol, light, ball=None, skip=None):
+def _side_lit_error(sigma, tol, light, ball=None, skip=None, textured=False, h=0.002):
     """The render's RGB error (RMSE over the mean, the pixels of mask skip left out) against
-    _side_lit_sphere_truth."""
-    res = render_scene(_side_lit_sphere(sigma, tol, light, ball))
+    _side_lit_sphere_truth (textured: of the textured sphere, its truth in steps of h)."""
+    res = render_scene(_side_lit_sphere(sigma, tol, light, ball, textured=textured))
     assert res.stats["exact_shadow_rays"] > 0
-    truth = _side_lit_sphere_truth(sigma, light, ball)
+    truth = _side_lit_sphere_truth_alpha(sigma, light, ball, textured=textured, h=h)[0] \
+        if textured else _side_lit_sphere_truth(sigma, light, ball)
     got = rgb_of(res)
     assert truth.max() > 0.1 and (truth > 0).sum() > 300
     keep = np.ones(len(truth), dtype=bool) if skip is None else ~skip
@@ -490,6 +503,19 @@ def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     finer tolerance had turned the exact rays off (a medium now counts as dense at the grid's
     coarsest spacing)."""
     assert _side_lit_error(sigma, tol, "sun") <= tol
+
+
+@pytest.mark.parametrize("sigma,tol,h", [(200.0, 0.01, 0.002), (200.0, 0.003, 0.002),
+                                         (20.0, 0.003, 0.004)])
+def test_dense_textured_side_lit_sphere_within_the_tolerance(sigma, tol, h):
+    """The dense side-lit sphere of the test above with a noise texture on its density (cells
+    of 1/8, optically thick at their own scale).  No line integral holds through a texture, so
+    the lookups the light's silhouette crosses march their shadow rays near the point and read
+    the grid beyond (lighting.marched_optical_depth).  Truth: the brute force, the texture
+    sampled as the renderer defines it, steps of h (halving them changes it by < 0.01 %).  With
+    the grid alone it erred 1.73 / 0.80 / 0.66 % at (sigma, tolerance) (200, 0.01) / (200,
+    0.003) / (20, 0.003)."""
+    assert _side_lit_error(sigma, tol, "sun", textured=True, h=h) <= tol
 
 
 @pytest.mark.parametrize("tol", [0.01, 0.003])

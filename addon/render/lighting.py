@@ -591,6 +591,49 @@ class _Grid:
         self._quad_table()
 
 
+def marched_optical_depth(density, points, dirs, dist, h, box, rest=None, steps=8, cap=_FINE_SAT,
+                          max_chunks=64):
+    """Optical depth along segments points + t dirs, t in [0, dist] (dirs unit, dist may be
+    inf), by the midpoint rule in steps of h of density(points (n, 3)) -> sigma (n,), for media
+    no line integral holds exactly (textured): chunks of `steps` steps from the point toward
+    the light, each ray's march ending where it leaves box (lo, hi), passes dist, or holds
+    `cap` (no light then: exp(-16) ~ 1e-7); after each chunk rest(points) -> (tau, trusted) of
+    the light's grid at the chunk's end: where trusted (the grid's columns agree there) the
+    rest of the way is the grid's.  A shadow ray of a dense medium thus integrates exactly the
+    stretch near its point, where the terminator or the texture's own shadows are sharper than
+    the grid's cells, and reads the grid beyond (LightRig.exact)."""
+    points = np.asarray(points, dtype=np.float64)
+    dirs = np.asarray(dirs, dtype=np.float64)
+    n = len(points)
+    tau = np.zeros(n)
+    if n == 0:
+        return tau
+    lo, hi = box
+    _, t_out = box_span(points, dirs, lo, hi)
+    t_end = np.minimum(np.asarray(dist, dtype=np.float64), np.maximum(t_out, 0.0))
+    pos = np.zeros(n)
+    act = np.nonzero(t_end > 0)[0]
+    k = np.arange(steps) * h
+    for _ in range(max_chunks):
+        if len(act) == 0:
+            return tau
+        p0 = pos[act]
+        L = np.clip(t_end[act, None] - (p0[:, None] + k[None, :]), 0.0, h)     # (a, steps)
+        mid = p0[:, None] + k[None, :] + 0.5 * L
+        ri, ci = np.nonzero(L > 0)
+        sig = density(points[act[ri]] + mid[ri, ci, None] * dirs[act[ri]])
+        tau[act] += np.bincount(ri, weights=sig * L[ri, ci], minlength=len(act))
+        pos[act] = p0 + steps * h
+        act = act[(pos[act] < t_end[act]) & (tau[act] < cap)]
+        if rest is not None and len(act):
+            rt, trusted = rest(points[act] + pos[act, None] * dirs[act])
+            tau[act[trusted]] += rt[trusted]
+            act = act[~trusted]
+    if rest is not None and len(act):            # chunks run out: the grid for what is left
+        tau[act] += rest(points[act] + pos[act, None] * dirs[act])[0]
+    return tau
+
+
 def _run_pieces(fn, pieces, threads, cancel):
     """fn(*piece) for every piece, in `threads` threads when there are several pieces (numpy
     releases the GIL in its loops); cancel() is polled by the calling thread in between."""
@@ -810,9 +853,12 @@ class LightRig:
     box: _Grid._accumulate); cancel() -> bool polled while building.
     """
 
-    #: exact(points (n, 3), dirs (n, 3) unit toward the light, dist (n,)) -> optical depth (n,)
-    #: along those segments without the grid's interpolation (the renderer sets it where it can
-    #: integrate every medium along lines: zscan.line_optical_depth); None: grids only
+    #: exact(points (n, 3), dirs (n, 3) unit toward the light, dist (n,), rest) -> optical depth
+    #: (n,) along those segments without the grid's lateral interpolation (the renderer sets it
+    #: for media dense at the grid's scale: zscan.line_optical_depth where every medium
+    #: integrates exactly along lines, marched_optical_depth for textured media, which may end
+    #: its march where rest(points) -> (tau, trusted), the light's grid, is trusted); None:
+    #: grids only
     exact = None
 
     def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None,
@@ -907,17 +953,27 @@ class LightRig:
                       "light_grid_spacing": self.h_across, "light_build_seconds": time.perf_counter() - t0}
 
     # ---------------------------------------------------------------- helpers
-    def _exact_where_spread(self, tau, spr, points_of, dirs_of, dist_of, cache):
+    def _exact_where_spread(self, tau, spr, points_of, dirs_of, dist_of, cache, grid=None):
         """tau (in place) with the lookups whose columns' transmittances spread by more than
         ``exact_spread`` replaced by ``exact`` along their shadow rays: points_of(ex),
         dirs_of(ex) (unit, toward the light), dist_of(ex) give those of lookups ex; cache (a
-        dict or None) counts them."""
+        dict or None) counts them; grid: the light's grid (or _PointShadow), which ``exact``
+        may read beyond where it trusts it (_trusted_rest)."""
         ex = np.flatnonzero(spr > self.exact_spread)
         if len(ex):
-            tau[ex] = self.exact(points_of(ex), dirs_of(ex), dist_of(ex))
+            tau[ex] = self.exact(points_of(ex), dirs_of(ex), dist_of(ex),
+                                 None if grid is None else self._trusted_rest(grid))
             if cache is not None:
                 cache["exact_shadow_rays"] = cache.get("exact_shadow_rays", 0) + len(ex)
         return tau
+
+    def _trusted_rest(self, grid):
+        """rest(points) -> (tau, trusted) of ``exact``: grid's optical depth at points, trusted
+        where its columns' transmittances spread by no more than ``exact_spread``."""
+        def rest(points):
+            tau, spr = grid.optical_depth(points, spread=True)
+            return tau, spr <= self.exact_spread
+        return rest
 
     @staticmethod
     def _sun_rays(g):
@@ -931,7 +987,8 @@ class LightRig:
         if self.exact is None:
             return g.optical_depth(points)
         tau, spr = g.optical_depth(points, spread=True)
-        return self._exact_where_spread(tau, spr, lambda ex: points[ex], dirs_of, dist_of, cache)
+        return self._exact_where_spread(tau, spr, lambda ex: points[ex], dirs_of, dist_of, cache,
+                                        grid=g)
 
     def _ao_tau(self, points, cache=None):
         """The ambient occlusion grid's optical depth at points (the sky straight above)."""
@@ -1057,7 +1114,8 @@ class LightRig:
                             return (np.take(origins, re, axis=0)
                                     + np.take(t, ex)[:, None] * np.take(dirs, re, axis=0))
                         taus.append((w, self._exact_where_spread(tau, spr, points_of,
-                                                                 *self._sun_rays(grid), cache)))
+                                                                 *self._sun_rays(grid), cache,
+                                                                 grid=grid)))
                 else:
                     taus = [(1.0, np.zeros(m))]
                 acc = np.zeros(m, dtype=np.float32)

@@ -40,7 +40,8 @@ PERT_COST = 16.0               # live perturbations that cost a sample as much a
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
-SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
+SKIP_MIN_PERTURBATIONS = 32
+EXACT_MARCH_STEP = 0.5          # textured media's exact shadow rays: steps of this x the grid's along     # live perturbations per ray from which empty spans are skipped
 SHADOW_EDGE_SUBSTEPS = 4        # light samples across a step a hard shadow's edge crosses
 
 
@@ -173,6 +174,16 @@ def _texture_max(obj):
         return 1.0
     lo_t, hi_t = obj.texture.value_range
     return (1.0 - lo_t) if obj.inverse else hi_t
+
+
+def _texture_mean(obj):
+    """The mean factor an object's texture puts on its density (1 without a texture)."""
+    if obj.texture is None:
+        return 1.0
+    d = obj.texture.derived
+    if "mean" not in d:
+        d["mean"] = float(np.mean(obj.texture.grid, dtype=np.float64))
+    return (1.0 - d["mean"]) if obj.inverse else d["mean"]
 
 
 def _shadow_feature(volumes):
@@ -423,7 +434,7 @@ class _Renderer:
 
     def _build_rig(self):
         """The light grids (in a worker thread: cancelled through self._stop)."""
-        from .lighting import LightRig, grid_spacing
+        from .lighting import LightRig, grid_spacing, marched_optical_depth
         lights, dens, box, q = self._rig_args
         stop = self._stop.is_set
         # opaque objects outside the volumes' box shadow them too: each grid column's light is
@@ -442,21 +453,31 @@ class _Renderer:
         h_along = self.rig.h_along
         if self.volumes:
             h_along = max(h_along, grid_spacing(self.rig.bounds, dict(q, tolerance=1.0))[1])
-        if (self.volumes and all(o.texture is None for o in self.volumes)
-                and max(o.sigma0 for o in self.volumes) * h_along >= 1.0):
+        if self.volumes and max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0:
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
-            # more along the light): its terminator and its self-shadows' edges are sharper
-            # than the grid resolves.  Every medium integrates exactly along lines, so the
-            # lookups the light's silhouette crosses take the optical depth along their shadow
-            # rays; opaque objects (which the grids hold as media of no transmittance) are
-            # traced exactly along them too
+            # more along the light, a textured one on average): its terminator and its
+            # self-shadows' edges are sharper than the grid resolves, so the lookups the
+            # light's silhouette crosses take the optical depth along their shadow rays:
+            # exactly where every medium integrates exactly along lines (untextured), else
+            # marched near the point and read from the grid beyond (the side-lit textured
+            # sphere of sigma 200 at tolerance 0.01: 1.73 % with the grid alone, 0.23 %).  The
+            # texture's mean, not its largest value, decides: the demo cumulus (sigma0 10,
+            # 0.71 on average, 1.41 at most) meets the tolerance without them, at twice the
+            # time with them.  Opaque objects (which the grids hold as media of no
+            # transmittance) are traced exactly along the shadow rays too
             vols = self.volumes
+            textured = any(o.texture is not None for o in vols)
+            h_march = EXACT_MARCH_STEP * self.rig.h_along
 
-            def through_volumes(points, dirs, dist):
+            def through_volumes(points, dirs, dist, rest=None):
+                if textured:
+                    # no line integral for a texture: marched near the point, the grid beyond
+                    return marched_optical_depth(self.cscene.sigma_world, points, dirs, dist,
+                                                 h_march, self.rig.bounds, rest)
                 return sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
 
-            def exact(points, dirs, dist):
-                tau = through_volumes(points, dirs, dist)
+            def exact(points, dirs, dist, rest=None):
+                tau = through_volumes(points, dirs, dist, rest)
                 if self.cscene.surfaces:
                     tau[self._occluded(points, dirs, dist)] = TAU_CAP
                 return tau
