@@ -128,6 +128,64 @@ def test_grid_built_in_threads_and_within_a_span_is_the_same_grid():
     assert g3.evaluated < 0.8 * g1.evaluated
 
 
+def test_grids_built_in_parts_by_workers_are_the_whole_grids():
+    """Worker processes each build their part of every light grid's columns and trade them
+    (LightRig(share=(k, n, exchange)), parallel.py): here n workers in threads, exchange a
+    barrier.  A sun, a soft sun (7 grids), a point light (a frustum) and an occluded sky: each
+    worker ends with the grids one build makes alone, node for node (entry tables included),
+    the same counts, and evaluated at most 60 % of the densities (2 workers) / 40 % (3)."""
+    import threading
+    dens, b = soft_ellipsoid(sigma0=40.0)             # dense: entry tables too
+    lights = [dict(SUN, direction=[0.3, -0.2, -1.0]),
+              dict(SUN, direction=[-0.5, 0.1, -0.8], angle=0.05),
+              {"type": "point", "position": [3.0, -4.0, 2.0], "power": 500.0},
+              {"type": "ambient", "color": [0.2, 0.2, 0.2], "occlusion": True}]
+    q = {"tolerance": 0.01}
+    whole = LightRig(lights, dens, b, q)
+
+    def grids(rig):
+        out = [g for e in rig.entries if e["kind"] == "sun" for _, g in e["grids"]]
+        out += [g for e in rig.entries if e["kind"] == "point" for g in e["shadow"].grids]
+        return out + [rig._ao_grid]
+
+    for n, most in ((2, 0.6), (3, 0.4)):
+        rigs, counts, rounds = [None] * n, [0] * n, {}
+        barrier = threading.Barrier(n)
+        local = threading.local()
+
+        def counted(p):
+            counts[local.k] += len(p)
+            return dens(p)
+
+        def worker(k):
+            local.k = k
+            seq = [0]
+
+            def exchange(part):
+                s = seq[0]
+                seq[0] += 1
+                rounds.setdefault(s, {})[k] = part
+                barrier.wait(30)
+                return [rounds[s][j] for j in range(n)]
+            rigs[k] = LightRig(lights, counted, b, q, share=(k, n, exchange))
+        ts = [threading.Thread(target=worker, args=(k,)) for k in range(n)]
+        for t in ts:
+            t.start()
+        for t in ts:
+            t.join(120)
+        assert all(r is not None for r in rigs)
+        for r in rigs:
+            assert len(grids(r)) == len(grids(whole)) == 10
+            for g, w in zip(grids(r), grids(whole)):
+                np.testing.assert_array_equal(g.tau, w.tau)
+                assert g.evaluated == w.evaluated
+                for key in w.fine:
+                    np.testing.assert_array_equal(g.fine[key], w.fine[key])
+            assert r.stats["light_grid_density_evaluations"] == \
+                whole.stats["light_grid_density_evaluations"]
+        assert max(counts) <= most * whole.stats["light_grid_density_evaluations"]
+
+
 def test_soft_sun_blurs_but_keeps_energy():
     dens, b = soft_ellipsoid()
     sharp = LightRig([SUN], dens, b, {"tolerance": 0.02})

@@ -84,6 +84,38 @@ def test_an_error_in_a_worker_reaches_the_caller(monkeypatch):
     assert render_scene(cloud_scene("processes")).stats["parallel"] == "processes"
 
 
+def test_a_worker_failing_before_its_part_of_the_light_grids_releases_the_others(monkeypatch):
+    """The workers trade their parts of the light grids: worker 1 fails before it sends its
+    part, worker 0 waits for it.  The caller gets worker 1's error (within a minute, not a
+    hang: the wait is released by an abort), and the next render works."""
+    import threading
+    monkeypatch.setenv(parallel.FAIL_ENV, "worker 1: the texture went away")
+    caught = []
+
+    def run():
+        try:
+            render_scene(cloud_scene("processes"))
+        except Exception as e:          # noqa: BLE001 - what reached the caller
+            caught.append(e)
+    t = threading.Thread(target=run, daemon=True)
+    t.start()
+    t.join(60)
+    hung = t.is_alive()
+    if hung:                            # release it (the workers gone: the render fails)
+        for p in parallel._pool.procs:
+            p.kill()
+        t.join(30)
+    assert not hung, "the render hung"
+    assert len(caught) == 1 and isinstance(caught[0], ValueError)
+    assert "the texture went away" in str(caught[0])
+    monkeypatch.delenv(parallel.FAIL_ENV)
+    parallel.shutdown()                 # workers started without it
+    a = render_scene(cloud_scene("threads"))
+    b = render_scene(cloud_scene("processes"))
+    c = render_scene(cloud_scene("processes"))          # after a render's stale messages
+    assert np.abs(a.rgba - b.rgba).max() <= 1e-6 and np.array_equal(b.rgba, c.rgba)
+
+
 @pytest.mark.skipif(not hasattr(signal, "SIGKILL"), reason="needs SIGKILL")
 def test_a_worker_that_dies_fails_the_render_with_its_name_and_the_next_starts_fresh():
     render_scene(cloud_scene("processes"))

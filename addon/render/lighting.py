@@ -324,11 +324,12 @@ class _Grid:
             spread[S] = (np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
                          - np.minimum(np.minimum(c0, c1), np.minimum(c2, c3)))
 
-    def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1):
+    def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1, share=None):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
         the first point with density > 0 in the three cells up to the first steep cell's end (a
         scan, then bisection), the table tau at _FINE_M + 1 depths from there (midpoint rule, two
-        samples per interval) over at most _FINE_CELLS cells, ending early where tau saturates."""
+        samples per interval) over at most _FINE_CELLS cells, ending early where tau saturates.
+        share (k, n, exchange): worker k of n makes its n-th of the tables (_accumulate)."""
         nu, nv, nw = self.shape
         tf = self.tau.reshape(-1, nw)
         dt = np.diff(tf, axis=1)
@@ -427,8 +428,14 @@ class _Grid:
             table[:, 1:] = np.minimum(acc[:, 2::2], TAU_CAP)
             return fcp, e, table, dl, cnt
 
-        cuts = np.linspace(0, len(fc), parts + 1).astype(np.int64)
-        res = _run_pieces(tables, list(zip(cuts[:-1], cuts[1:])), parts, cancel)
+        if share is None:
+            cuts = np.linspace(0, len(fc), parts + 1).astype(np.int64)
+            res = _run_pieces(tables, list(zip(cuts[:-1], cuts[1:])), parts, cancel)
+        else:
+            # a worker's n-th of the tables, traded with the others' (as the columns' rows)
+            k, n, exchange = share
+            cuts = np.linspace(0, len(fc), n + 1).astype(np.int64)
+            res = exchange(tables(cuts[k], cuts[k + 1]))
         fc = np.concatenate([r[0] for r in res])
         e = np.concatenate([r[1] for r in res])
         table = np.concatenate([r[2] for r in res])
@@ -509,7 +516,8 @@ class _Grid:
         self.fine_evaluated = cnt
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,
-                    fine_dtau=None, span=None, threads=1, occluder=None, light_t=None):
+                    fine_dtau=None, span=None, threads=1, occluder=None, light_t=None,
+                    share=None):
         """tau[i,j,k] = Int sigma along column (i,j) up to node k, the column being the line
         X = col_o + t col_d (t = t0 + k ht, col_o/col_d (nu*nv, 3)).  Composite midpoint rule with
         `substeps` samples per cell (a sharp edge inside a cell errs by <= sigma h / (2 substeps));
@@ -562,7 +570,8 @@ class _Grid:
             # calls are short: the threads queue for the GIL), and the render's own threads
             # start while the grids are built
             threads = 1
-        size = max(4096, min(_GROUP, -(-total // max(1, threads))))
+        # (in a worker's share of the build, at least one group per worker)
+        size = max(4096, min(_GROUP, -(-total // max(1, threads * (share[1] if share else 1)))))
         cum = np.cumsum(cnt)
         cuts = np.searchsorted(cum, np.arange(size, total, size), side="left") + 1
         bounds = np.unique(np.concatenate([[0], cuts, [len(cols)]]))
@@ -582,11 +591,28 @@ class _Grid:
             return len(t)
 
         pieces = list(zip(bounds[:-1], bounds[1:]))
-        evaluated = sum(_run_pieces(group, pieces, threads, cancel))
+        if share is None:
+            evaluated = sum(_run_pieces(group, pieces, threads, cancel))
+        else:
+            # worker k of n (parallel.py) builds the columns of its n-th of the samples; the
+            # workers trade their columns' rows (exchange: one round, every worker's part in
+            # worker order), so each ends with the whole grid (a column's rows do not depend on
+            # who computes them, nor on the groups it is computed in)
+            k, n, exchange = share
+            cut = np.searchsorted(bounds, np.searchsorted(cum, total * np.arange(1, n) / n,
+                                                          side="right"))
+            lims = np.concatenate([[0], np.minimum(cut, len(bounds) - 1), [len(bounds) - 1]])
+            mine = pieces[lims[k]:lims[k + 1]]
+            done = sum(_run_pieces(group, mine, threads, cancel))
+            c0, c1 = bounds[lims[k]], bounds[lims[k + 1]]
+            evaluated = 0
+            for (p0, p1, rows, cnt_) in exchange((c0, c1, tau[cols[c0:c1]], done)):
+                tau[cols[p0:p1]] = rows
+                evaluated += cnt_
         if blocked is not None and len(blocked):
             tau[blocked] = TAU_CAP
         self.tau = tau.reshape(nu, nv, nw)
-        self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads)
+        self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads, share)
         self.evaluated = evaluated + self.fine_evaluated
         self._quad_table()
 
@@ -661,7 +687,7 @@ class DirectionalGrid(_Grid):
     """Sun-aligned optical-depth grid over a box, for light travelling along `direction`."""
 
     def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
-                 fine_dtau=None, span=None, threads=1, occluder=None):
+                 fine_dtau=None, span=None, threads=1, occluder=None, share=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.u, self.v, self.w = _frame(direction)
         R = np.stack([self.u, self.v, self.w])               # world -> frame
@@ -685,7 +711,8 @@ class DirectionalGrid(_Grid):
         col_o = cu[:, None] * self.u + cv[:, None] * self.v
         col_d = np.broadcast_to(self.w, col_o.shape)
         self._accumulate(density, opaque, col_o, col_d, cmin[2], h[2], (lo, hi), cancel,
-                         fine_dtau=fine_dtau, span=span, threads=threads, occluder=occluder)
+                         fine_dtau=fine_dtau, span=span, threads=threads, occluder=occluder,
+                         share=share)
 
     def ray_frame(self, origins, dirs):
         """Grid coordinates of ray origins and the grid-space step per unit t (float32).
@@ -715,7 +742,7 @@ class PerspectiveGrid(_Grid):
 
     def __init__(self, density, bounds, light, axis, arange, brange, drange, h_across, h_along,
                  opaque=None, cancel=None, max_nodes=6e6, fine_dtau=None, span=None, threads=1,
-                 occluder=None):
+                 occluder=None, share=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.L = np.asarray(light, dtype=np.float64)
         self.u, self.v, self.w = _frame(axis)
@@ -745,7 +772,7 @@ class PerspectiveGrid(_Grid):
         col_o = np.broadcast_to(self.L, col_d.shape)
         self._accumulate(density, opaque, col_o, col_d, o[2], h[2], (lo, hi), cancel,
                          fine_dtau=fine_dtau, span=span, threads=threads, occluder=occluder,
-                         light_t=0.0)
+                         light_t=0.0, share=share)
 
     def local(self, points):
         p = transform(np.asarray(points, dtype=np.float64) - self.L, self.R)
@@ -779,7 +806,7 @@ class _PointShadow:
     """Point-light optical depth: one frustum, or a cube map of six when the light is near/inside."""
 
     def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
-                 fine_dtau=None, span=None, threads=1, occluder=None):
+                 fine_dtau=None, span=None, threads=1, occluder=None, share=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         L = np.asarray(light, dtype=np.float64)
         corners = _corners(lo, hi) - L
@@ -795,7 +822,7 @@ class _PointShadow:
                     self.grids = [PerspectiveGrid(density, bounds, L, w, (a.min(), a.max()),
                                                   (b.min(), b.max()), (p[:, 2].min(), p[:, 2].max()),
                                                   h_across, h_along, opaque, cancel, max_nodes,
-                                                  fine_dtau, span, threads, occluder)]
+                                                  fine_dtau, span, threads, occluder, share=share)]
                     return
         # cube map: face (axis, sign); a, b in [-1, 1]
         self.faces = []
@@ -808,7 +835,7 @@ class _PointShadow:
                 axis[ax] = sign
                 g = PerspectiveGrid(density, bounds, L, axis, (-1.0, 1.0), (-1.0, 1.0), (0.0, dmax),
                                     h_across, h_along, opaque, cancel, max_nodes / 3, fine_dtau,
-                                    span, threads, occluder)
+                                    span, threads, occluder, share=share)
                 self.faces.append((ax, sign, g))
         self.L = L
 
@@ -850,7 +877,9 @@ class LightRig:
     "multiple_scattering": {"octaves", "a", "b", "c"}}; opaque(points) -> bool (n,) optional
     (surfaces that cast shadows onto volumes and each other); occluder(origins, dirs, dist) ->
     bool (n,) optional: whether opaque objects block segments (the light from outside the grids'
-    box: _Grid._accumulate); cancel() -> bool polled while building.
+    box: _Grid._accumulate); cancel() -> bool polled while building; share (k, n, exchange):
+    worker k of n builds its part of each grid's columns and exchange(part) -> every worker's
+    part (parallel.py) completes it.
     """
 
     #: exact(points (n, 3), dirs (n, 3) unit toward the light, dist (n,), rest) -> optical depth
@@ -862,7 +891,7 @@ class LightRig:
     exact = None
 
     def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None,
-                 span=None, occluder=None):
+                 span=None, occluder=None, share=None):
         import time
         t0 = time.perf_counter()
         q = dict(quality or {})
@@ -897,7 +926,7 @@ class LightRig:
         # grids are built `threads` column groups at a time; span(origins, dirs) -> (t_lo, t_hi)
         # bounds where the density can be non-zero along lines (None: anywhere in the bounds)
         build = {"span": span, "threads": max(1, int(q.get("threads", 1) or 1)),
-                 "occluder": occluder}
+                 "occluder": occluder, "share": share}
         nodes = evaluated = 0
         for li in self.lights:
             t = li["type"]

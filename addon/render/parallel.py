@@ -9,10 +9,13 @@ cumulus 1.14x, the wispy shell 1.18x and the demo 1.27x faster than one.
 The workers are subprocesses of the same interpreter (``sys.executable -c ...``, not
 multiprocessing's spawn, which re-imports the caller's __main__), started once per process and
 kept for its later renders (the first pays their start, ~0.3-0.5 s).  Worker k of n renders the
-rows of tiles r with r % n == k: it builds the light grids (each worker all of them: duplicated
-work, not wall time) and subdivides only its rows, whose cells are exactly the whole render's
-there (renderer.run_shard, subdivision.py's share), so the image is the threads' to float
-round-off (it does not depend on how rays are batched: tests/test_render.py).  Messages are
+rows of tiles r with r % n == k: it builds its n-th of each light grid's columns and trades them
+with the others through this process (a "part" message from each, then every part to every
+worker: each ends with the whole grid) and subdivides only its rows, whose cells are exactly
+the whole render's there (renderer.run_shard, subdivision.py's share), so the image is the
+threads' to float round-off (it does not depend on how rays are batched: tests/test_render.py).
+A worker waiting for the others' parts is released by an "abort" message when the render
+fails or is cancelled.  Messages are
 length-prefixed pickles over the worker's stdin and stdout (inside the worker, stdout is
 re-pointed at stderr so nothing else writes to the channel); a cancelled job is named in a
 shared one-page file mapping the workers poll.  A worker that dies (killed, out of memory) fails
@@ -52,7 +55,8 @@ _BOOT = ("import sys; sys.path[:0] = {paths!r}; import importlib; "
          "importlib.import_module({mod!r})._serve({flag!r})")
 
 #: set in the environment a worker starts with, every job it gets fails with this message
-#: (how the tests reach the path a worker's error takes)
+#: (how the tests reach the path a worker's error takes); "worker K: message": worker K's alone
+#: (the others wait for its part of the light grids)
 FAIL_ENV = "FCLOUDS_TEST_WORKER_FAILURE"
 
 _pool = None
@@ -191,19 +195,26 @@ class _Pool:
             (f"; its last output:\n{text}" if text else "")
 
     def _cancel(self, jid):
+        """Stop job jid: the flag the workers poll, and an abort for any waiting for parts."""
         _FLAG.pack_into(self.flag, 0, jid)
+        for p in self.procs:
+            try:
+                _send(p.stdin, ("abort", jid))
+            except (OSError, ValueError):
+                pass
 
     def run(self, args, progress, cancel, on_batch):
         self.job += 1
         jid = self.job
         try:
             for k, p in enumerate(self.procs):
-                _send(p.stdin, (jid, k, self.n, args))
+                _send(p.stdin, ("job", jid, k, self.n, args))
         except OSError as e:
             self.broken = True
             raise RuntimeError(f"render worker {k} is gone ({e}): {self._tail(k)}") from e
         pending = set(range(self.n))
         parts, error, cancelled, done, nbs, shown = [], None, False, 0, {}, 0.0
+        rounds = {}                    # light-grid parts by exchange round, until all are in
         try:
             while pending:
                 if not cancelled and cancel is not None and cancel():
@@ -224,6 +235,21 @@ class _Pool:
                     raise RuntimeError(f"render worker {k} exited: {self._tail(k)}")
                 if msg[1] != jid:
                     continue                  # a cancelled render's last words
+                if kind == "part":
+                    _, _, _, seq, part = msg
+                    got = rounds.setdefault(seq, {})
+                    got[k] = part
+                    if len(got) == self.n:
+                        every = [got[j] for j in range(self.n)]
+                        del rounds[seq]
+                        for j, p in enumerate(self.procs):
+                            try:
+                                _send(p.stdin, ("parts", jid, seq, every))
+                            except OSError as e:
+                                self.broken = True
+                                raise RuntimeError(f"render worker {j} is gone ({e}): "
+                                                   f"{self._tail(j)}") from e
+                    continue
                 if kind == "batch":
                     _, _, _, _bi, nbs[k], res = msg
                     on_batch(res)
@@ -249,8 +275,8 @@ class _Pool:
             raise RuntimeError(f"render worker failed:\n{text}")
         if cancelled:
             raise RenderCancelled("render cancelled")
-        # the light grids' counts are every worker's (each built them all); the cells' are the
-        # sum of the workers' shares when each subdivided its own
+        # the light grids' counts are every worker's (each added up the parts it was sent); the
+        # cells' are the sum of the workers' shares when each subdivided its own
         stats = dict(parts[0])
         if stats.pop("share_of_cells", False):
             for key in CELL_COUNTERS:
@@ -291,9 +317,12 @@ def _serve(flag_path):
     _send(out, ("ready", os.getpid()))
     while True:
         try:
-            jid, k, n, args = _recv(inp)
+            msg = _recv(inp)
         except EOFError:
             return
+        if msg[0] != "job":
+            continue                  # an earlier job's abort or parts, after it ended
+        _, jid, k, n, args = msg
         scene, base_dir, width, height, occluder = args
         scene = dict(scene, render=dict(scene.get("render") or {}, threads=1))
 
@@ -302,12 +331,29 @@ def _serve(flag_path):
 
         def emit(bi, nb, res, jid=jid, k=k):
             _send(out, ("batch", jid, k, bi, nb, res))
+
+        def exchange(part, jid=jid, k=k, seq=[0]):
+            """This worker's part of a light grid out, every worker's (in order) back."""
+            s = seq[0]
+            seq[0] += 1
+            _send(out, ("part", jid, k, s, part))
+            while True:
+                m = _recv(inp)           # EOFError: the caller is gone (the worker ends)
+                if m[0] == "abort" and m[1] >= jid:
+                    raise RenderCancelled()
+                if m[0] == "parts" and m[1] == jid and m[2] == s:
+                    return m[3]
         try:
-            if os.environ.get(FAIL_ENV):
-                raise ValueError(os.environ[FAIL_ENV])
+            fail = os.environ.get(FAIL_ENV)
+            if fail:
+                who, sep, text = fail.partition(": ")
+                if not (sep and who.startswith("worker ")):
+                    raise ValueError(fail)
+                if who == f"worker {k}":
+                    raise ValueError(text)
             with single_threaded_blas(), reuse_freed_memory():
                 r = _Renderer(scene, base_dir, None, cancel, width, height, occluder)
-                stats = r.run_shard(k, n, emit)
+                stats = r.run_shard(k, n, emit, exchange if n > 1 else None)
             _send(out, ("done", jid, k, stats))
         except RenderCancelled:
             _send(out, ("cancelled", jid, k, None))

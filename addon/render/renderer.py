@@ -432,8 +432,9 @@ class _Renderer:
             self._stop.set()
             raise RenderCancelled("render cancelled")
 
-    def _build_rig(self):
-        """The light grids (in a worker thread: cancelled through self._stop)."""
+    def _build_rig(self, share=None):
+        """The light grids (in a worker thread: cancelled through self._stop; share: a worker
+        process's part of their build, LightRig)."""
         from .lighting import LightRig, grid_spacing, marched_optical_depth
         lights, dens, box, q = self._rig_args
         stop = self._stop.is_set
@@ -445,7 +446,8 @@ class _Renderer:
             if self.cscene.surfaces else None
         self.rig = LightRig(lights, dens, box, q,
                             opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
-                            cancel=stop, span=_medium_span(self.cscene.objects), occluder=occluder)
+                            cancel=stop, span=_medium_span(self.cscene.objects), occluder=occluder,
+                            share=share)
         # whether a medium is dense is decided at the grid's coarsest spacing (that of light
         # tolerance 0.25 and above): at its own, a finer tolerance's finer grid would turn the
         # exact rays off where its cells still cannot follow the terminator (the sigma 20
@@ -488,7 +490,7 @@ class _Renderer:
             # objects are traced exactly, _surface_visibility): a dense volume's shadow's edge
             # takes exact shadow rays too
             self.rig_surfaces = LightRig(lights, dens, box, q, cancel=stop,
-                                         span=_medium_span(self.volumes))
+                                         span=_medium_span(self.volumes), share=share)
             if self.rig.exact is not None:
                 self.rig_surfaces.exact = through_volumes
 
@@ -512,14 +514,16 @@ class _Renderer:
             if rig_pool is not None:
                 rig_pool.shutdown(wait=True)
 
-    def run_shard(self, k, n, emit):
+    def run_shard(self, k, n, emit, exchange=None):
         """A worker process's share of a render split n ways (parallel.py): the rows of tiles
         r with r % n == k (alternate rows: the shares' work evens out).  The worker builds the
-        light grids (each worker all of them, then its cells: no thread to contend with), the
-        cells of its rows alone (subdivision.py's share) and batches of its tiles; emit(bi, nb,
-        result) for each.  Returns the render's counters other than the batches' own."""
+        light grids (with exchange(part) -> every worker's part, in worker order: the
+        columns of its n-th of each grid's samples, trading them with the others; without,
+        all of each grid), then the cells of its rows alone (subdivision.py's share) and
+        batches of its tiles; emit(bi, nb, result) for each.  Returns the render's counters
+        other than the batches' own."""
         if self._rig_args is not None:
-            self._build_rig()
+            self._build_rig(None if exchange is None else (k, n, exchange))
             self._rig_job = Future()           # built: _light_rig finds it done
             self._rig_job.set_result(None)
         self._plan(self._subdivide(share=(k, n)), 1, share=(k, n))
