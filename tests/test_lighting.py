@@ -389,14 +389,15 @@ def _ball_tau(p, d, dist, sigma0):
 
 
 def test_marched_optical_depth_is_the_integral_and_hands_over_to_the_grid():
-    """Textured media's exact shadow rays (lighting.marched_optical_depth) on a smooth ball,
-    sigma = sigma0 (1 - r^2)^2, against its exact line integral: the midpoint rule with steps h
-    errs by at most L h^2 max|sigma''| / 24 <= h^2 sigma0 (L <= 2, |sigma''| <= 12 sigma0) -
-    for segments of either end (suns: dist inf), marching to the end of the box or to dist.  A
-    ray that has gathered the cap (16: no light) may stop there.  With rest (the light's grid)
-    trusted at the first chunk's end, the ray marches 8 steps and adds what rest gives: here the
-    exact remainder, so the sum is still the integral and at most 8 densities a ray were
-    evaluated; rest never trusted: the plain march."""
+    """Textured media's exact shadow rays (lighting.marched_optical_depth), here with the
+    midpoint rule for each step's optical depth, on a smooth ball, sigma = sigma0 (1 - r^2)^2,
+    against its exact line integral: the midpoint rule with steps h errs by at most
+    L h^2 max|sigma''| / 24 <= h^2 sigma0 (L <= 2, |sigma''| <= 12 sigma0) - for segments of
+    either end (suns: dist inf), marching to the end of the box or to dist.  A ray that has
+    gathered the cap (16: no light) may stop there.  With rest (the light's grid) trusted at
+    the first chunk's end, the ray marches 8 steps and adds what rest gives: here the exact
+    remainder, so the sum is still the integral and at most 8 steps a ray were integrated;
+    rest never trusted: the plain march."""
     from fclouds.lighting import marched_optical_depth
     rng = np.random.default_rng(3)
     sigma0, h = 6.0, 0.01
@@ -410,13 +411,22 @@ def test_marched_optical_depth_is_the_integral_and_hands_over_to_the_grid():
     calls = []
 
     def dens(x):
-        calls.append(len(x))
         r2 = np.einsum("ij,ij->i", x, x)
         return sigma0 * np.maximum(1.0 - r2, 0.0) ** 2
 
+    def midpoint(P, D, scale=1.0):
+        """steps_tau by the midpoint rule along rays P + t D."""
+        def steps_tau(i, edges):
+            L = edges[:, 1:] - edges[:, :-1]
+            mid = 0.5 * (edges[:, 1:] + edges[:, :-1])
+            calls.append(int((L > 0).sum()))
+            x = P[i][:, None, :] + mid[..., None] * D[i][:, None, :]
+            return scale * dens(x.reshape(-1, 3)).reshape(L.shape) * L
+        return steps_tau
+
     want = _ball_tau(p, d, dist, sigma0)
     assert (want > 1.0).sum() > 30 and (want < 0.1).sum() > 5
-    got = marched_optical_depth(dens, p, d, dist, h, box)
+    got = marched_optical_depth(midpoint(p, d), p, d, dist, h, box)
     assert np.all(np.abs(got - want) <= h * h * sigma0 + 1e-12)
 
     # a sun (one direction) whose grid is trusted from the first chunk's end on: 8 steps
@@ -430,17 +440,18 @@ def test_marched_optical_depth_is_the_integral_and_hands_over_to_the_grid():
             np.ones(len(x), dtype=bool)
     on = box_span(p, sun, *box)[1] > 8 * h        # rays still in the box after their first chunk
     calls.clear()
-    got2 = marched_optical_depth(dens, p[on], sun[on], inf[on], h, box, rest=rest)
+    got2 = marched_optical_depth(midpoint(p[on], sun[on]), p[on], sun[on], inf[on], h, box,
+                                 rest=rest)
     assert sum(calls) <= 8 * on.sum()
     want2 = _ball_tau(p[on], sun[on], inf[on], sigma0)
     assert on.sum() > 50 and np.all(np.abs(got2 - want2) <= h * h * sigma0 + 1e-9)
 
-    got3 = marched_optical_depth(dens, p, d, dist, h, box,
+    got3 = marched_optical_depth(midpoint(p, d), p, d, dist, h, box,
                                  rest=lambda x: (np.full(len(x), 1e9), np.zeros(len(x), dtype=bool)))
     assert np.array_equal(got3, got)
 
     # dense: a march may stop once it holds the cap
-    dense = marched_optical_depth(lambda x: 10.0 * dens(x), p, d, dist, h, box)
+    dense = marched_optical_depth(midpoint(p, d, 10.0), p, d, dist, h, box)
     deep = 10.0 * want > 17.0
     assert deep.sum() > 10
     assert np.all(dense[deep] >= 16.0)

@@ -114,6 +114,61 @@ def test_line_optical_depth_is_the_brute_force_integral():
         assert np.all(np.abs(got - want) <= slack + 1e-3 * want)
 
 
+def test_step_optical_depths_are_the_brute_force_integral():
+    """The steps of textured media's shadow rays (zscan.step_optical_depths: the soft factor's
+    mean from F at each step's ends and midpoint, the texture's mean by Simpson's rule weighted
+    by the soft factor) from points inside the soft-edged cloud (12 bulges, sigma 50), over
+    0.8 along random directions, against the midpoint rule with steps of 1e-4 through the
+    test's own F (reference.sigma_world) and the texture as fclouds.textures samples it.
+    Untextured, steps of 0.04: within 2e-3 + 1e-3 tau (exact for the base quadric, the bulges
+    nearly so; as line_optical_depth).  With a noise texture (cells of 1/16): second order in
+    the step (halving it cuts the worst error by 2.5x or more), and at steps of half a cell
+    (what the renderer's grids come to) within 0.01 + 0.005 tau (the texture at the midpoint
+    alone erred 1.6 % there)."""
+    from reference import sigma_world, untextured_cumulus
+    from fclouds import scene as sc
+    from fclouds.objects import compile_scene
+    from fclouds.textures import make_texture
+    rng = np.random.default_rng(11)
+    tex = {"type": "noise", "seed": 4, "frequency": 2.0, "octaves": 3, "resolution": 32}
+    D, hh = 0.8, 1e-4
+    for textured in (False, True):
+        data = untextured_cumulus(density=50.0, edge=0.25)
+        obj = data["objects"][0]
+        if textured:
+            obj["material"]["texture"] = dict(tex)
+        scene = sc.validate({"format": "functional-clouds", "version": 1,
+                             "camera": data["camera"], "objects": [obj]})
+        co = compile_scene(scene).objects[0]
+        look = {0: make_texture(scene["objects"][0]["material"]["texture"]).sample} \
+            if textured else None
+        lo, hi = co.world_box()
+        p = lo + (hi - lo) * rng.random((3000, 3))
+        p = p[sigma_world(scene, p, look) > 0][:40]
+        d = rng.normal(size=p.shape)
+        d /= np.linalg.norm(d, axis=1)[:, None]
+        n = len(p)
+        rc = zscan.RayCoefficients(co, p, d, np.arange(co.npert), t_lo=np.zeros(n),
+                                   t_hi=np.full(n, np.inf))
+        s = (np.arange(int(round(D / hh))) + 0.5) * hh
+        want = np.array([sigma_world(scene, p[i] + s[:, None] * d[i], look).sum() * hh
+                         for i in range(n)])
+        assert want.max() > 10.0 and want.min() < 1.0
+
+        def err(h):
+            k = int(np.ceil(D / h))
+            edges = np.minimum(np.arange(k + 1) * h, D)[None, :] + np.zeros((n, 1))
+            got = zscan.step_optical_depths(co, rc, np.arange(n), edges).sum(axis=1)
+            return np.abs(got - want)
+        if not textured:
+            assert np.all(err(0.04) <= 2e-3 + 1e-3 * want)
+            continue
+        cell = co.texture.cell_size * float(np.linalg.svd(co.M[:3, :3], compute_uv=False).min())
+        e1, e2, e4 = (err(cell / k) for k in (1, 2, 4))
+        assert e1.max() >= 2.5 * e2.max() and e2.max() >= 2.5 * e4.max()
+        assert np.all(e2 <= 0.01 + 0.005 * want)
+
+
 def test_decay_factor_ramp_is_the_steps_exact_integral():
     """The same with the extinction ramping linearly across the step, sigma(x) proportional to
     1 + r (x - 1/2) (|r| <= 2, clamped as documented): the source's weight sigma(x)

@@ -617,13 +617,14 @@ class _Grid:
         self._quad_table()
 
 
-def marched_optical_depth(density, points, dirs, dist, h, box, rest=None, steps=8, cap=_FINE_SAT,
+def marched_optical_depth(steps_tau, points, dirs, dist, h, box, rest=None, steps=8, cap=_FINE_SAT,
                           max_chunks=64):
     """Optical depth along segments points + t dirs, t in [0, dist] (dirs unit, dist may be
-    inf), by the midpoint rule in steps of h of density(points (n, 3)) -> sigma (n,), for media
-    no line integral holds exactly (textured): chunks of `steps` steps from the point toward
-    the light, each ray's march ending where it leaves box (lo, hi), passes dist, or holds
-    `cap` (no light then: exp(-16) ~ 1e-7); after each chunk rest(points) -> (tau, trusted) of
+    inf), in steps of h, for media no line integral holds exactly (textured):
+    steps_tau(i, edges) -> (a, k) the optical depths of rays i (a,) over the steps between
+    edges (a, k + 1) (t values; zscan.step_optical_depths).  Chunks of `steps` steps from the
+    point toward the light, each ray's march ending where it leaves box (lo, hi), passes dist,
+    or holds `cap` (no light then: exp(-16) ~ 1e-7); after each chunk rest(points) -> (tau, trusted) of
     the light's grid at the chunk's end: where trusted (the grid's columns agree there) the
     rest of the way is the grid's.  A shadow ray of a dense medium thus integrates exactly the
     stretch near its point, where the terminator or the texture's own shadows are sharper than
@@ -639,16 +640,13 @@ def marched_optical_depth(density, points, dirs, dist, h, box, rest=None, steps=
     t_end = np.minimum(np.asarray(dist, dtype=np.float64), np.maximum(t_out, 0.0))
     pos = np.zeros(n)
     act = np.nonzero(t_end > 0)[0]
-    k = np.arange(steps) * h
+    kk = np.arange(steps + 1) * h
     for _ in range(max_chunks):
         if len(act) == 0:
             return tau
         p0 = pos[act]
-        L = np.clip(t_end[act, None] - (p0[:, None] + k[None, :]), 0.0, h)     # (a, steps)
-        mid = p0[:, None] + k[None, :] + 0.5 * L
-        ri, ci = np.nonzero(L > 0)
-        sig = density(points[act[ri]] + mid[ri, ci, None] * dirs[act[ri]])
-        tau[act] += np.bincount(ri, weights=sig * L[ri, ci], minlength=len(act))
+        edges = np.minimum(p0[:, None] + kk[None, :], t_end[act, None])          # (a, steps + 1)
+        tau[act] += steps_tau(act, edges).sum(axis=1)
         pos[act] = p0 + steps * h
         act = act[(pos[act] < t_end[act]) & (tau[act] < cap)]
         if rest is not None and len(act):

@@ -41,7 +41,7 @@ LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32
-EXACT_MARCH_STEP = 0.5          # textured media's exact shadow rays: steps of this x the grid's along     # live perturbations per ray from which empty spans are skipped
+EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along     # live perturbations per ray from which empty spans are skipped
 SHADOW_EDGE_SUBSTEPS = 4        # light samples across a step a hard shadow's edge crosses
 
 
@@ -474,8 +474,15 @@ class _Renderer:
             def through_volumes(points, dirs, dist, rest=None):
                 if textured:
                     # no line integral for a texture: marched near the point, the grid beyond
-                    return marched_optical_depth(self.cscene.sigma_world, points, dirs, dist,
-                                                 h_march, self.rig.bounds, rest)
+                    n = len(points)
+                    rcs = [(o, zscan.RayCoefficients(o, points, dirs, np.arange(o.npert),
+                                                     t_lo=np.zeros(n), t_hi=np.asarray(dist, float)))
+                           for o in vols]
+
+                    def steps_tau(i, edges):
+                        return sum(zscan.step_optical_depths(o, rc, i, edges) for o, rc in rcs)
+                    return marched_optical_depth(steps_tau, points, dirs, dist, h_march,
+                                                 self.rig.bounds, rest)
                 return sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
 
             def exact(points, dirs, dist, rest=None):

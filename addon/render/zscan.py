@@ -760,6 +760,48 @@ def line_optical_depth(obj, origins, dirs, dist, steps=8):
     return out
 
 
+def step_optical_depths(obj, rc, rows, edges):
+    """Optical depth of one volume over the steps [edges[:, j], edges[:, j + 1]] (t along rays
+    rows of rc, RayCoefficients of unit-direction rays; edges (m, k + 1) nondecreasing), each
+    step cut to where the medium can be (clip box, chords): sigma0 x the soft factor's mean over
+    the step (softedge.step_mean from F at its ends and midpoint: exact where F is a quadratic
+    along the ray, kinks included; a hard edge: the midpoint inside or not) x the texture at the
+    step's midpoint (1 - it, inverse) x the step's length.  The shadow rays of textured dense
+    media (lighting.marched_optical_depth): the soft edge's steep entry into the medium is
+    integrated, only the texture sampled."""
+    e = np.clip(edges, rc.clip0[rows, None], rc.clip1[rows, None])
+    L = e[:, 1:] - e[:, :-1]
+    mid = 0.5 * (e[:, 1:] + e[:, :-1])
+    tm = rc.tm[rows, None]
+    if obj.edge > 0:
+        Fe = rc.value32(rows, e - tm)
+        Fm = rc.value32(rows, mid - tm)
+        s = softedge.step_mean(Fe[:, :-1], Fm, Fe[:, 1:], obj.edge).astype(np.float64)
+    else:
+        s = (rc.value32(rows, mid - tm) <= 0).astype(np.float64)
+    if obj.texture is not None:
+        # the texture's mean over the step weighted by the soft factor, by Simpson's rule on
+        # both at the step's ends and midpoint (the midpoint's alone where the weights vanish)
+        live = np.nonzero((L > 0) & (s > 0))
+        if len(live[0]):
+            ri = rows[live[0]]
+            o, d = rc.o[ri], rc.d[ri]
+            ta = np.stack([e[:, :-1][live], mid[live], e[:, 1:][live]], axis=1)      # (l, 3)
+            tex = obj.texture.sample((o[:, None, :] + ta[..., None] * d[:, None, :])
+                                     .reshape(-1, 3)).astype(np.float64).reshape(-1, 3)
+            if obj.inverse:
+                tex = 1.0 - tex
+            if obj.edge > 0:
+                w = np.clip(np.stack([Fe[:, :-1][live], Fm[live], Fe[:, 1:][live]], axis=1)
+                            * (-1.0 / obj.edge), 0.0, 1.0) * np.array([1.0, 4.0, 1.0])
+            else:
+                w = np.broadcast_to(np.array([1.0, 4.0, 1.0]), tex.shape)
+            ws = w.sum(axis=1)
+            s[live] *= np.where(ws > 0, (w * tex).sum(axis=1) / np.where(ws > 0, ws, 1.0),
+                                tex[:, 1])
+    return obj.sigma0 * s * L
+
+
 class Film:
     """Per-ray accumulators of a batch of rays, composited front to back.
 
