@@ -624,11 +624,11 @@ def marched_optical_depth(steps_tau, points, dirs, dist, h, box, rest=None, step
     steps_tau(i, edges) -> (a, k) the optical depths of rays i (a,) over the steps between
     edges (a, k + 1) (t values; zscan.step_optical_depths).  Chunks of `steps` steps from the
     point toward the light, each ray's march ending where it leaves box (lo, hi), passes dist,
-    or holds `cap` (no light then: exp(-16) ~ 1e-7); after each chunk rest(points) -> (tau, trusted) of
-    the light's grid at the chunk's end: where trusted (the grid's columns agree there) the
-    rest of the way is the grid's.  A shadow ray of a dense medium thus integrates exactly the
-    stretch near its point, where the terminator or the texture's own shadows are sharper than
-    the grid's cells, and reads the grid beyond (LightRig.exact)."""
+    or holds `cap` (no light then: exp(-16) ~ 1e-7); after each chunk rest(points) ->
+    (tau, trusted) of the light's grid at the chunk's end: where trusted (the grid's columns
+    agree there) the rest of the way is the grid's.  A shadow ray of a dense medium thus
+    integrates the stretch near its point, where the terminator or the texture's own shadows
+    are sharper than the grid's cells, and reads the grid beyond (LightRig.exact)."""
     points = np.asarray(points, dtype=np.float64)
     dirs = np.asarray(dirs, dtype=np.float64)
     n = len(points)

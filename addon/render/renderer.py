@@ -40,8 +40,8 @@ PERT_COST = 16.0               # live perturbations that cost a sample as much a
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
-SKIP_MIN_PERTURBATIONS = 32
-EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along     # live perturbations per ray from which empty spans are skipped
+SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
+EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along
 SHADOW_EDGE_SUBSTEPS = 4        # light samples across a step a hard shadow's edge crosses
 
 
@@ -462,7 +462,7 @@ class _Renderer:
             # light's silhouette crosses take the optical depth along their shadow rays:
             # exactly where every medium integrates exactly along lines (untextured), else
             # marched near the point and read from the grid beyond (the side-lit textured
-            # sphere of sigma 200 at tolerance 0.01: 1.73 % with the grid alone, 0.23 %).  The
+            # sphere of sigma 200 at tolerance 0.01: 1.73 % with the grid alone, 0.18 %).  The
             # texture's mean, not its largest value, decides: the demo cumulus (sigma0 10,
             # 0.71 on average, 1.41 at most) meets the tolerance without them, at twice the
             # time with them.  Opaque objects (which the grids hold as media of no
@@ -475,9 +475,9 @@ class _Renderer:
                 if textured:
                     # no line integral for a texture: marched near the point, the grid beyond
                     n = len(points)
+                    t_hi = np.asarray(dist, dtype=np.float64)
                     rcs = [(o, zscan.RayCoefficients(o, points, dirs, np.arange(o.npert),
-                                                     t_lo=np.zeros(n), t_hi=np.asarray(dist, float)))
-                           for o in vols]
+                                                     t_lo=np.zeros(n), t_hi=t_hi)) for o in vols]
 
                     def steps_tau(i, edges):
                         return sum(zscan.step_optical_depths(o, rc, i, edges) for o, rc in rcs)
