@@ -15,17 +15,18 @@ worker: each ends with the whole grid) and subdivides only its rows, whose cells
 the whole render's there (renderer.run_shard, subdivision.py's share), so the image is the
 threads' to float round-off (it does not depend on how rays are batched: tests/test_render.py).
 A worker waiting for the others' parts is released by an "abort" message when the render
-fails or is cancelled.  Messages are
-length-prefixed pickles over the worker's stdin and stdout (inside the worker, stdout is
-re-pointed at stderr so nothing else writes to the channel); a cancelled job is named in a
-shared one-page file mapping the workers poll.  A worker that dies (killed, out of memory) fails
-the render with a message naming it, and the next render starts a fresh set.
+fails or is cancelled.  Messages are length-prefixed pickles over the worker's stdin and stdout
+(inside the worker, stdout is re-pointed at stderr so nothing else writes to the channel); a
+cancelled job is named in a shared one-page file mapping the workers poll.  A worker that dies
+(killed, out of memory) fails the render with a message naming it, and the next render starts a
+fresh set.
 
 Inside Blender (``bpy`` imported) renders stay in threads: starting interpreters from within
 the host application is left to a later, tested integration.
 """
 
 import atexit
+import itertools
 import mmap
 import os
 import pickle
@@ -332,10 +333,10 @@ def _serve(flag_path):
         def emit(bi, nb, res, jid=jid, k=k):
             _send(out, ("batch", jid, k, bi, nb, res))
 
-        def exchange(part, jid=jid, k=k, seq=[0]):
-            """This worker's part of a light grid out, every worker's (in order) back."""
-            s = seq[0]
-            seq[0] += 1
+        def exchange(part, jid=jid, k=k, rounds=itertools.count()):
+            """This worker's part of a light grid out, every worker's (in order) back (the
+            job's rounds counted from 0: this function is made anew for each job)."""
+            s = next(rounds)
             _send(out, ("part", jid, k, s, part))
             while True:
                 m = _recv(inp)           # EOFError: the caller is gone (the worker ends)
