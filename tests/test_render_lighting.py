@@ -389,14 +389,15 @@ _SIDE_BALL = dict(centre=(-2.25, -0.81, 0.55), radius=0.55)
 _SIDE_TEX = {"type": "noise", "seed": 3, "frequency": 4.0, "octaves": 3, "resolution": 32}
 
 
-def _side_lit_sphere(sigma, tol, light="sun", ball=None, amb=_SIDE["amb"], textured=False, **extra):
+def _side_lit_sphere(sigma, tol, light="sun", ball=None, amb=_SIDE["amb"], textured=False,
+                     edge=_SIDE["edge"], **extra):
     """ball: the radius of _SIDE_BALL (None: no ball); amb: the sky's (ambient) radiance;
-    textured: the density times _SIDE_TEX; extra: top-level keys (background,
-    film_transparent)."""
+    textured: the density times _SIDE_TEX; edge: the soft edge (0: a hard one); extra:
+    top-level keys (background, film_transparent)."""
     cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
            "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
     sph = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
-           "material": {"type": "volume", "density": sigma, "edge": _SIDE["edge"],
+           "material": {"type": "volume", "density": sigma, "edge": edge,
                         "albedo": [_SIDE["albedo"]] * 3, "phase_g": 0.0}}
     if textured:
         sph["material"]["texture"] = dict(_SIDE_TEX)
@@ -424,18 +425,19 @@ def _side_lit_sphere_truth(sigma, light="sun", ball=None, amb=_SIDE["amb"]):
 
 @functools.lru_cache(maxsize=None)
 def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"], textured=False,
-                                 h=0.002):
+                                 h=0.002, edge=_SIDE["edge"]):
     """(radiance, opacity) per pixel of _side_lit_sphere by the brute force of
     _side_lit_sphere_truth (opacity 1 - exp(-tau) along the camera ray: its optical depth by the
     same steps, to 14 at most); textured: the density times the texture (sampled as the
-    renderer defines it, fclouds.textures), steps of h."""
-    edge, E, albedo = (_SIDE[k] for k in ("edge", "E", "albedo"))
+    renderer defines it, fclouds.textures), steps of h; edge 0: the hard-edged sphere."""
+    E, albedo = (_SIDE[k] for k in ("E", "albedo"))
     lamp = np.array(_SIDE_LAMP["position"])
     intensity = _SIDE_LAMP["power"] / (4.0 * math.pi)
     tex = make_texture(_SIDE_TEX).sample if textured else None
 
     def sig(p):
-        s = sigma * np.clip((1.0 - np.einsum("...j,...j->...", p, p)) / edge, 0.0, 1.0)
+        r2 = np.einsum("...j,...j->...", p, p)
+        s = sigma * ((r2 <= 1.0) if edge == 0 else np.clip((1.0 - r2) / edge, 0.0, 1.0))
         return s if tex is None else s * tex(p.reshape(-1, 3)).reshape(p.shape[:-1])
 
     o, d, _ = pixel_rays(_side_lit_sphere(sigma, 0.01, light)["camera"])
@@ -516,6 +518,22 @@ def test_dense_textured_side_lit_sphere_within_the_tolerance(sigma, tol, h):
     the grid alone it erred 1.73 / 0.80 / 0.66 % at (sigma, tolerance) (200, 0.01) / (200,
     0.003) / (20, 0.003)."""
     assert _side_lit_error(sigma, tol, "sun", textured=True, h=h) <= tol
+
+
+def test_hard_edged_side_lit_sphere_within_the_tolerance():
+    """The side-lit sphere (sigma 4, sun and sky) with a hard edge: its surface puts a kink in
+    the light grid's optical depth along every column that crosses it, which trilinear
+    interpolation follows only to first order in the grid's spacing: it erred 1.42 % at
+    tolerance 0.01 (0.36 % with a 16x finer light tolerance, steps 4x shorter changed nothing).
+    Now a hard-edged medium's lookups the surface crosses (their columns' transmittances
+    spread) take exact shadow rays, as a dense one's do.  Truth: the brute force (steps of
+    0.002; 0.001 changes it by < 0.01 %)."""
+    res = render_scene(_side_lit_sphere(4.0, 0.01, "sun", edge=0.0))
+    assert res.stats["exact_shadow_rays"] > 0
+    truth = _side_lit_sphere_truth_alpha(4.0, "sun", edge=0.0)[0]
+    assert truth.max() > 0.1 and (truth > 0).sum() > 300
+    got = rgb_of(res)
+    assert np.sqrt(np.mean((got - truth[:, None]) ** 2)) / truth.mean() <= 0.01
 
 
 @pytest.mark.parametrize("tol", [0.01, 0.003])

@@ -455,7 +455,8 @@ class _Renderer:
         h_along = self.rig.h_along
         if self.volumes:
             h_along = max(h_along, grid_spacing(self.rig.bounds, dict(q, tolerance=1.0))[1])
-        if self.volumes and max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0:
+        if self.volumes and (max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
+                             or any(o.edge == 0 and o.sigma0 > 0 for o in self.volumes)):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light, a textured one on average): its terminator and its
             # self-shadows' edges are sharper than the grid resolves, so the lookups the
@@ -465,7 +466,10 @@ class _Renderer:
             # sphere of sigma 200 at tolerance 0.01: 1.73 % with the grid alone, 0.18 %).  The
             # texture's mean, not its largest value, decides: the demo cumulus (sigma0 10,
             # 0.71 on average, 1.41 at most) meets the tolerance without them, at twice the
-            # time with them.  Opaque objects (which the grids hold as media of no
+            # time with them.  A hard-edged medium too, however thin: its surface puts a kink
+            # in the grids' optical depth that trilinear interpolation follows only to first
+            # order (the side-lit sphere of sigma 4: 1.42 % at tolerance 0.01 on the grid
+            # alone, 0.80 % so).  Opaque objects (which the grids hold as media of no
             # transmittance) are traced exactly along the shadow rays too
             vols = self.volumes
             textured = any(o.texture is not None for o in vols)
