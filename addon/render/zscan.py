@@ -765,10 +765,11 @@ def step_optical_depths(obj, rc, rows, edges):
     rows of rc, RayCoefficients of unit-direction rays; edges (m, k + 1) nondecreasing), each
     step cut to where the medium can be (clip box, chords): sigma0 x the soft factor's mean over
     the step (softedge.step_mean from F at its ends and midpoint: exact where F is a quadratic
-    along the ray, kinks included; a hard edge: the midpoint inside or not) x the texture at the
-    step's midpoint (1 - it, inverse) x the step's length.  The shadow rays of textured dense
-    media (lighting.marched_optical_depth): the soft edge's steep entry into the medium is
-    integrated, only the texture sampled."""
+    along the ray, kinks included; a hard edge: the midpoint inside or not) x the texture's mean
+    over the step (1 - it, inverse: Simpson's rule on its values at the step's ends and
+    midpoint, weighted by the soft factor there) x the step's length.  The shadow rays of
+    textured dense media (lighting.marched_optical_depth): the soft edge's steep entry into the
+    medium is integrated, only the texture sampled."""
     e = np.clip(edges, rc.clip0[rows, None], rc.clip1[rows, None])
     L = e[:, 1:] - e[:, :-1]
     mid = 0.5 * (e[:, 1:] + e[:, :-1])
