@@ -514,7 +514,7 @@ def write_report(data, a, cfg, suffix):
     L.append("| scene | what | reference s | crop | brute h | ref vs brute (crop) | brute h vs 2h | crop mean α |")
     L.append("|---|---|---|---|---|---|---|---|")
     what = {"target": "issue 5 untextured cumulus: 2×1.5×1, 12 bulges, edge 0.25, σ0 4, sun + ambient, isotropic",
-            "demo": "examples/cumulus.json: textured, sun-lit, dual-lobe HG", "storm": "demo, σ0 ×50 (200)",
+            "demo": "examples/cumulus.json: textured, sun-lit, dual-lobe HG", "storm": "demo, σ0 ×50 (500)",
             "blobs1000": "1000 small bulges around a small core, volume of `target`, σ0 4, untextured",
             "wispy": "thin shell (interior carved), inverse texture, σ0 1.5, edge 0.05",
             "fog": "demo + second cloud, exp fog + 3 atmosphere layers", "inside": "camera inside the demo cloud (σ0 2), fov 60°"}
