@@ -476,13 +476,15 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
     return rad, -np.expm1(-tau)
 
 
-def _side_lit_error(sigma, tol, light, ball=None, skip=None, textured=False, h=0.002):
+def _side_lit_error(sigma, tol, light, ball=None, skip=None, textured=False, h=0.002,
+                    edge=_SIDE["edge"]):
     """The render's RGB error (RMSE over the mean, the pixels of mask skip left out) against
-    _side_lit_sphere_truth (textured: of the textured sphere, its truth in steps of h)."""
-    res = render_scene(_side_lit_sphere(sigma, tol, light, ball, textured=textured))
+    _side_lit_sphere_truth (textured: of the textured sphere, edge: of that edge; the truth in
+    steps of h)."""
+    res = render_scene(_side_lit_sphere(sigma, tol, light, ball, textured=textured, edge=edge))
     assert res.stats["exact_shadow_rays"] > 0
-    truth = _side_lit_sphere_truth_alpha(sigma, light, ball, textured=textured, h=h)[0] \
-        if textured else _side_lit_sphere_truth(sigma, light, ball)
+    truth = _side_lit_sphere_truth_alpha(sigma, light, ball, textured=textured, h=h,
+                                         edge=edge)[0]
     got = rgb_of(res)
     assert truth.max() > 0.1 and (truth > 0).sum() > 300
     keep = np.ones(len(truth), dtype=bool) if skip is None else ~skip
@@ -528,12 +530,7 @@ def test_hard_edged_side_lit_sphere_within_the_tolerance():
     Now a hard-edged medium's lookups the surface crosses (their columns' transmittances
     spread) take exact shadow rays, as a dense one's do.  Truth: the brute force (steps of
     0.002; 0.001 changes it by < 0.01 %)."""
-    res = render_scene(_side_lit_sphere(4.0, 0.01, "sun", edge=0.0))
-    assert res.stats["exact_shadow_rays"] > 0
-    truth = _side_lit_sphere_truth_alpha(4.0, "sun", edge=0.0)[0]
-    assert truth.max() > 0.1 and (truth > 0).sum() > 300
-    got = rgb_of(res)
-    assert np.sqrt(np.mean((got - truth[:, None]) ** 2)) / truth.mean() <= 0.01
+    assert _side_lit_error(4.0, 0.01, "sun", edge=0.0) <= 0.01
 
 
 @pytest.mark.parametrize("tol", [0.01, 0.003])

@@ -26,9 +26,9 @@ R: the largest over the volumes of albedo x (the suns' irradiance / 4 pi + the p
 intensity / 4 pi at the volumes' box + the ambient light) + emission: what a fully lit sample
 scatters toward the eye with an isotropic phase function.
 
-Not held: media whose own budgets are looser (the benchmark's dense textured storm cloud and its
-cloud of 1000 small bulges err about 1.1 Q x the tolerance, their light grids the limit) still
-err about twice the tolerance over black (docs/quality.md).
+Not held: media whose own budgets are looser (the benchmark's cloud of 1000 small bulges errs
+about 1.1 Q x the tolerance, its light grid and steps the limit) still err about twice the
+tolerance over black (docs/quality.md).
 """
 
 import math

@@ -782,24 +782,27 @@ def step_optical_depths(obj, rc, rows, edges):
         s = (rc.value32(rows, mid - tm) <= 0).astype(np.float64)
     if obj.texture is not None:
         # the texture's mean over the step weighted by the soft factor, by Simpson's rule on
-        # both at the step's ends and midpoint (the midpoint's alone where the weights vanish)
-        live = np.nonzero((L > 0) & (s > 0))
-        if len(live[0]):
-            ri = rows[live[0]]
-            o, d = rc.o[ri], rc.d[ri]
-            ta = np.stack([e[:, :-1][live], mid[live], e[:, 1:][live]], axis=1)      # (l, 3)
-            tex = obj.texture.sample((o[:, None, :] + ta[..., None] * d[:, None, :])
-                                     .reshape(-1, 3)).astype(np.float64).reshape(-1, 3)
+        # both at the step's ends and midpoint (the midpoint's alone where the weights vanish);
+        # neighbouring steps share their end's sample
+        lr = np.nonzero(((L > 0) & (s > 0)).any(axis=1))[0]
+        if len(lr):
+            k = L.shape[1]
+            ri = rows[lr]
+            ta = np.concatenate([e[lr], mid[lr]], axis=1)                  # (l, 2k + 1)
+            tex = obj.texture.sample((rc.o[ri][:, None, :] + ta[..., None] * rc.d[ri][:, None, :])
+                                     .reshape(-1, 3)).astype(np.float64).reshape(len(lr), -1)
             if obj.inverse:
                 tex = 1.0 - tex
+            t0, t1, tmid = tex[:, :k], tex[:, 1:k + 1], tex[:, k + 1:]
             if obj.edge > 0:
-                w = np.clip(np.stack([Fe[:, :-1][live], Fm[live], Fe[:, 1:][live]], axis=1)
-                            * (-1.0 / obj.edge), 0.0, 1.0) * np.array([1.0, 4.0, 1.0])
+                g = np.clip(np.concatenate([Fe[lr], Fm[lr]], axis=1) * (-1.0 / obj.edge), 0.0, 1.0)
+                w0, w1, wm = g[:, :k], g[:, 1:k + 1], 4.0 * g[:, k + 1:]
             else:
-                w = np.broadcast_to(np.array([1.0, 4.0, 1.0]), tex.shape)
-            ws = w.sum(axis=1)
-            s[live] *= np.where(ws > 0, (w * tex).sum(axis=1) / np.where(ws > 0, ws, 1.0),
-                                tex[:, 1])
+                w0 = w1 = np.ones((len(lr), k))
+                wm = np.full((len(lr), k), 4.0)
+            ws = w0 + wm + w1
+            s[lr] *= np.where(ws > 0, (w0 * t0 + wm * tmid + w1 * t1) / np.where(ws > 0, ws, 1.0),
+                              tmid)
     return obj.sigma0 * s * L
 
 
