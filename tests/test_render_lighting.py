@@ -429,7 +429,12 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
     """(radiance, opacity) per pixel of _side_lit_sphere by the brute force of
     _side_lit_sphere_truth (opacity 1 - exp(-tau) along the camera ray: its optical depth by the
     same steps, to 14 at most); textured: the density times the texture (sampled as the
-    renderer defines it, fclouds.textures), steps of h; edge 0: the hard-edged sphere."""
+    renderer defines it, fclouds.textures), steps of h; edge 0: the hard-edged sphere.  Untextured
+    and hard-edged, a shadow ray's optical depth is sigma times its chord (the midpoint steps'
+    last one, counted whole or not at all, erred by up to sigma h / 2: 0.2 at sigma 200) and the
+    camera ray's first 16 steps are cut in 8 each (below a lit surface the light falls as the
+    square root of the depth where the sun grazes it: whole steps there left this truth 3 %
+    from its value at h / 8 at sigma 200; so cut, h and h / 2 agree to 0.1 %)."""
     E, albedo = (_SIDE[k] for k in ("E", "albedo"))
     lamp = np.array(_SIDE_LAMP["position"])
     intensity = _SIDE_LAMP["power"] / (4.0 * math.pi)
@@ -443,8 +448,15 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
     o, d, _ = pixel_rays(_side_lit_sphere(sigma, 0.01, light)["camera"])
     t0, t1 = _sphere_chord(o, d)
     rad, tau = np.zeros(len(o)), np.zeros(len(o))
-    for k in range(int(np.ceil(np.max(np.where(np.isfinite(t0), t1 - t0, 0.0)) / h))):
-        t = t0 + (k + 0.5) * h
+    n = int(np.ceil(np.max(np.where(np.isfinite(t0), t1 - t0, 0.0)) / h))
+    exact_light = edge == 0 and not textured
+    if exact_light:
+        # (start, length) of each camera step below the surface: the first 16 cut in 8
+        steps = [(i * h / 8, h / 8) for i in range(128)] + [(k * h, h) for k in range(16, n)]
+    else:
+        steps = [(k * h, h) for k in range(n)]
+    for a, hk in steps:
+        t = t0 + a + 0.5 * hk
         live = np.nonzero((t < t1) & (tau < 14.0))[0]
         if len(live) == 0:
             break
@@ -461,9 +473,12 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
             toward = (lamp - p) / dist[:, None]
             t_exit = np.minimum(_sphere_chord(p, toward)[1], dist)
             irradiance = intensity / dist ** 2
-        ss = (np.arange(int(np.ceil(t_exit.max() / h))) + 0.5) * h
-        q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
-        tau_light = (sig(q) * (ss[None, :] < t_exit[:, None])).sum(axis=1) * h
+        if exact_light:
+            tau_light = sigma * np.maximum(t_exit, 0.0)
+        else:
+            ss = (np.arange(int(np.ceil(t_exit.max() / h))) + 0.5) * h
+            q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
+            tau_light = (sig(q) * (ss[None, :] < t_exit[:, None])).sum(axis=1) * h
         T = np.exp(-tau_light)
         if ball:
             bc = np.array(_SIDE_BALL["centre"])
@@ -471,8 +486,8 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
             reach = np.inf if light == "sun" else dist / ball
             T[np.isfinite(t_in) & (t_out > 0) & (t_in < reach)] = 0.0
         S = irradiance / (4.0 * math.pi) * T + amb
-        rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * albedo * S
-        tau[live] += sg * h
+        rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * hk) * albedo * S
+        tau[live] += sg * hk
     return rad, -np.expm1(-tau)
 
 
@@ -528,9 +543,40 @@ def test_hard_edged_side_lit_sphere_within_the_tolerance():
     interpolation follows only to first order in the grid's spacing: it erred 1.42 % at
     tolerance 0.01 (0.36 % with a 16x finer light tolerance, steps 4x shorter changed nothing).
     Now a hard-edged medium's lookups the surface crosses (their columns' transmittances
-    spread) take exact shadow rays, as a dense one's do.  Truth: the brute force (steps of
-    0.002; 0.001 changes it by < 0.01 %)."""
+    spread) take exact shadow rays, as a dense one's do (0.80 % against the truth below), and
+    the light of the step the surface is entered in is taken at several depths
+    (_Renderer._entry_light: 0.39 %).  Truth: the brute force (steps of 0.002, the shadow rays'
+    optical depth exact; 0.001 changes it by < 0.01 %)."""
     assert _side_lit_error(4.0, 0.01, "sun", edge=0.0) <= 0.01
+
+
+@pytest.mark.parametrize("sigma,tol,light", [(20.0, 0.01, "sun"), (20.0, 0.003, "sun"),
+                                             (200.0, 0.01, "sun"), (200.0, 0.003, "sun"),
+                                             (200.0, 0.01, "point")])
+def test_dense_hard_edged_side_lit_sphere_within_the_tolerance(sigma, tol, light):
+    """The side-lit hard-edged sphere, dense.  Below the lit surface the light falls fastest
+    right under it -- as the square root of the depth where the sun grazes it, near the
+    terminator -- and the camera sees only a few 1 / sigma into it: the step's midpoint and
+    an exponential fit between neighbouring samples left the image up to 10 % too dark there;
+    now the step the surface is entered in (and the next, where that holds little) takes the
+    light at 4 depths of equal opacity shares (_Renderer._entry_light).  The light grid's entry
+    tables interpolate the surface's entry between columns, wrong by more than a cell near it
+    where the light grazes it; such lookups now take exact shadow rays too (the grids'
+    entry_exact_cells, for hard-edged media).  It erred 3.77 / 1.73 / 6.25 / 3.99 % at (sigma,
+    tolerance) (20, 0.01) / (20, 0.003) / (200, 0.01) / (200, 0.003) with the sun; with the
+    entry light alone 1.1 % at (20, 0.01).  Truth: the brute force (steps of 0.002, the
+    first 16 cut in 8, the shadow rays' optical depth exact: test below)."""
+    assert _side_lit_error(sigma, tol, light, edge=0.0) <= tol
+
+
+def test_hard_edged_sphere_truth_converges():
+    """The brute force the hard-edged tests are held to: at sigma 200 (the hardest: the light's
+    fall under the surface is steepest) halving its steps changes it by less than 0.1 % (RMSE
+    over the mean), while the tests' tolerances go down to 0.3 %."""
+    a = _side_lit_sphere_truth_alpha(200.0, "sun", None, h=0.002, edge=0.0)[0]
+    b = _side_lit_sphere_truth_alpha(200.0, "sun", None, h=0.001, edge=0.0)[0]
+    assert a.max() > 0.1
+    assert np.sqrt(np.mean((a - b) ** 2)) / b.mean() < 1e-3
 
 
 @pytest.mark.parametrize("tol", [0.01, 0.003])

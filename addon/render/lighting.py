@@ -177,6 +177,10 @@ class _Grid:
         return self._quads
 
     fine = None
+    #: (cells) lookups whose four columns' entry tables enter further apart than this along the
+    #: light are flagged untrusted (spread 1: the exact shadow rays take them); None: never.
+    #: LightRig sets it for media with a hard edge (quality "entry_exact_cells")
+    entry_exact_cells = None
 
     def _lookup(self, fi, fj, fk, spread=False):
         """Optical depth at grid coordinates (float32); with spread, also how far apart the
@@ -281,6 +285,16 @@ class _Grid:
         tys = ty[S][:, None]
         P = F["qpacked"][q]                                  # (n, 4, 4): e, eii, ejj, dk per corner
         e = P[..., 0]
+        if spread is not None and self.entry_exact_cells is not None:
+            # the entry surface interpolated between columns whose entries lie far apart (a
+            # surface the light grazes) can be wrong by more than a cell near it: such lookups
+            # are flagged as untrusted (spread 1), for the exact shadow rays
+            has = F["qmask"][q] > 0
+            e_hi = np.where(has, e, -np.inf).max(axis=1)
+            e_lo = np.where(has, e, np.inf).min(axis=1)
+            far = (e_hi - e_lo) > self.entry_exact_cells
+            if np.any(far):
+                spread[S[far]] = 1.0
         wsum = np.maximum((w[:, 0] + w[:, 1]) + (w[:, 2] + w[:, 3]), f32(1e-30))
         cx = f32(0.5) * txs[:, 0] * (one - txs[:, 0])
         cy = f32(0.5) * tys[:, 0] * (one - tys[:, 0])
@@ -321,8 +335,10 @@ class _Grid:
             # medium: transmittance 1)
             T = np.where(m, np.exp(-tau), f32(1.0))
             c0, c1, c2, c3 = T.T              # column by column (reductions over 4 are slow)
-            spread[S] = (np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
-                         - np.minimum(np.minimum(c0, c1), np.minimum(c2, c3)))
+            # (those flagged untrusted above stay so)
+            spread[S] = np.where(spread[S] >= 1.0, f32(1.0),
+                                 np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
+                                 - np.minimum(np.minimum(c0, c1), np.minimum(c2, c3)))
 
     def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1, share=None):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
@@ -970,6 +986,12 @@ class LightRig:
                 self.entries.append(e)
             else:
                 raise ValueError(f"unknown light type {t!r}")
+        eec = q.get("entry_exact_cells")
+        if eec is not None:
+            for e in self.entries:
+                for g in ([g for _, g in e.get("grids", [])]
+                          + (e["shadow"].grids if e.get("shadow") is not None else [])):
+                    g.entry_exact_cells = float(eec)
         if np.any(self.ambient_occluded > 0):
             self._ao_grid = DirectionalGrid(density, self.bounds, (0.0, 0.0, -1.0), self.h_across,
                                             self.h_along, opaque, cancel, self.max_nodes, self.fine_dtau,

@@ -42,6 +42,9 @@ STEPS_PER_PASS = 8
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
 EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along
+ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries differ by more: exact
+ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
+ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 SHADOW_EDGE_SUBSTEPS = 4        # light samples across a step a hard shadow's edge crosses
 
 
@@ -411,6 +414,14 @@ class _Renderer:
                 # 0.24 % with 6.2x (bench: peak RSS 0.87 GB)
                 q["shadow_feature"] = feat
                 q["light_grid_nodes"] = 6e6 * min(8.0, max(1.0, 0.01 / max(self.st.tol, 1e-12)) ** 1.6)
+            if any(o.edge == 0 and o.sigma0 > 0 for o in self.volumes):
+                # a hard surface the light enters through: where it grazes the surface the entry
+                # tables' entry, interpolated between columns, can be off by more than a cell
+                # next to it (a side-lit hard-edged sphere of sigma 20 erred 1.1 % at tolerance
+                # 0.01 so, 0.3 % with those lookups on exact shadow rays; soft-edged media stay
+                # within the tolerance without: the dense target cloud 0.33 % at 0.01, where
+                # the flag cost it 10 % more time for 0.21 %)
+                q["entry_exact_cells"] = ENTRY_EXACT_CELLS
             dens = self.cscene.sigma_world if self.volumes else None
             # built by _build_rig while run() subdivides
             self._rig_args = (scene.get("lights", []), dens, box, q)
@@ -1263,6 +1274,50 @@ class _Renderer:
             sub, _ = softedge.pass_mean(Fg, ub, obj.edge, with_misfit=False)
             s[gr, gc] = (sub * (np.arange(N)[None, :] < n[:, None])).sum(axis=1) / n
 
+    def _entry_light(self, obj, rows, entries, bnd, sg, S, ctx, rig):
+        """The light of the steps a hard-edged medium is entered in, taken at ENTRY_SUBSAMPLES
+        points of the inside part, each at the middle of an equal share of the part's opacity
+        (the camera's transmittance decays from the surface), averaged (S updated in place).
+        Below a lit surface the light falls fastest right under it -- where the sun grazes the
+        surface, as the square root of the depth -- which neither the part's midpoint nor an
+        exponential fit between neighbouring samples follows (the side-lit hard-edged sphere
+        of sigma 20: 3.9 % too dark near the terminator at tolerance 0.01, with exact shadow
+        rays)."""
+        r_, c_, t_in, ln = entries
+        dl = np.take(ctx["dlen"], rows[r_])
+        # sg is the medium's extinction spread over the whole step: its own, times L / ln
+        tau = sg[r_, c_].astype(np.float64) * (bnd[r_, c_ + 1] - bnd[r_, c_]) * dl
+        # where the part holds little, the light's steepest fall runs on into the next step:
+        # that one too
+        C = sg.shape[1]
+        nx = np.nonzero((tau < 1.0) & (c_ + 1 < C))[0]
+        if len(nx):
+            rn, cn = r_[nx], c_[nx] + 1
+            Ln = bnd[rn, cn + 1] - bnd[rn, cn]
+            ok = (Ln > 0) & (sg[rn, cn] > 0)
+            rn, cn, Ln = rn[ok], cn[ok], Ln[ok]
+            r_, c_ = np.concatenate([r_, rn]), np.concatenate([c_, cn])
+            t_in = np.concatenate([t_in, bnd[rn, cn]])
+            ln = np.concatenate([ln, Ln])
+            dn = np.take(ctx["dlen"], rows[rn])
+            tau = np.concatenate([tau, sg[rn, cn].astype(np.float64) * Ln * dn])
+            dl = np.concatenate([dl, dn])
+        keep = np.nonzero(tau > ENTRY_MIN_TAU)[0]
+        if len(keep) == 0:
+            return
+        r_, c_, t_in, ln, tau, dl = r_[keep], c_[keep], t_in[keep], ln[keep], tau[keep], dl[keep]
+        M = ENTRY_SUBSAMPLES
+        q = (np.arange(M) + 0.5) / M
+        op = -np.expm1(-tau)                                    # the part's opacity
+        # depth (as a fraction of the part) where the opacity reaches q of the part's
+        x = -np.log1p(-q[None, :] * op[:, None]) / tau[:, None]
+        tsub = t_in[:, None] + x * ln[:, None]
+        Ssub = rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
+                                  np.repeat(rows[r_], M), tsub.ravel(), *obj.phase,
+                                  cache=ctx["light_cache"]).reshape(len(r_), M, 3)
+        self.stats["samples"] += len(r_) * M
+        S[r_, c_] = Ssub.mean(axis=1).astype(np.float32)
+
     def _shadow_edges(self, obj, rows, tl, bnd, sg, S, ctx, rig):
         """The light of the steps either side of a hard shadow's edge (an opaque object's)
         taken at SHADOW_EDGE_SUBSTEPS points across each step, weighted by the step's own
@@ -1332,6 +1387,7 @@ class _Renderer:
         band = None
         tl = ts                      # where the light and the texture are sampled
         span_in = None               # the fraction of each step the medium spans (hard edges)
+        entries = None               # steps a hard edge is entered in (row, column, t, length)
         part = np.nonzero(~full)[0]
         if len(part):
             pr = rows[part]
@@ -1358,12 +1414,21 @@ class _Renderer:
                 dl = np.take(ctx["dlen"], rr)
                 frac = np.zeros(len(rr))
                 cen = np.zeros(len(rr))
+                first = np.full(len(rr), np.inf)
                 for (ip, a0, a1, _sh, _us) in zscan.refine(
                         sub, obj, item, u0[item], u1[item], dl, float(np.max((u1 - u0) * dl)),
                         False, np.take(ctx["jit"], rr), self.stats):
                     frac += np.bincount(ip, weights=a1 - a0, minlength=len(rr))
                     cen += np.bincount(ip, weights=(a1 - a0) * (a0 + a1), minlength=len(rr))
+                    np.minimum.at(first, ip, a0)
                 span = u1 - u0
+                if ENTRY_SUBSAMPLES:
+                    # steps the medium starts in, past their start: where it is entered (the
+                    # first inside piece's start, in t) and how long the inside part is
+                    ent = np.nonzero((frac > 0) & (frac < span) & (first > u0))[0]
+                    if len(ent):
+                        entries = (part[ent // C], ent % C,
+                                   first[ent] + np.repeat(tm[:, 0], C)[ent], frac[ent])
                 # the light and the texture are sampled at the centre of the inside part of a
                 # partly inside step (at a boundary the light changes fastest)
                 cut = (frac > 0) & (frac < span)
@@ -1449,6 +1514,8 @@ class _Renderer:
                                                                   rr[a_, c_])
                 Sn *= fac[..., None]
                 S[need] = Sn
+            if entries is not None:
+                self._entry_light(obj, rows, entries, bnd, sg, S, ctx, rig)
             if self.cscene.surfaces and C > 1 and len(lit):
                 self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig)
             ji = alb * (sg[..., None] * S)
