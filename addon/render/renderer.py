@@ -1274,7 +1274,7 @@ class _Renderer:
             sub, _ = softedge.pass_mean(Fg, ub, obj.edge, with_misfit=False)
             s[gr, gc] = (sub * (np.arange(N)[None, :] < n[:, None])).sum(axis=1) / n
 
-    def _entry_light(self, obj, rows, entries, bnd, sg, S, ctx, rig):
+    def _entry_light(self, obj, rows, entries, bnd, sg, span_in, S, ctx, rig):
         """The light of the steps a hard-edged medium is entered in, taken at ENTRY_SUBSAMPLES
         points of the inside part, each at the middle of an equal share of the part's opacity
         (the camera's transmittance decays from the surface), averaged (S updated in place).
@@ -1282,19 +1282,20 @@ class _Renderer:
         surface, as the square root of the depth -- which neither the part's midpoint nor an
         exponential fit between neighbouring samples follows (the side-lit hard-edged sphere
         of sigma 20: 3.9 % too dark near the terminator at tolerance 0.01, with exact shadow
-        rays)."""
+        rays).  entries: (row, column, t where the medium starts, length inside) of those
+        steps; span_in: the fraction of each step inside the medium."""
         r_, c_, t_in, ln = entries
         dl = np.take(ctx["dlen"], rows[r_])
         # sg is the medium's extinction spread over the whole step: its own, times L / ln
         tau = sg[r_, c_].astype(np.float64) * (bnd[r_, c_ + 1] - bnd[r_, c_]) * dl
         # where the part holds little, the light's steepest fall runs on into the next step:
-        # that one too
+        # that one too, where it lies wholly inside
         C = sg.shape[1]
         nx = np.nonzero((tau < 1.0) & (c_ + 1 < C))[0]
         if len(nx):
             rn, cn = r_[nx], c_[nx] + 1
             Ln = bnd[rn, cn + 1] - bnd[rn, cn]
-            ok = (Ln > 0) & (sg[rn, cn] > 0)
+            ok = (Ln > 0) & (sg[rn, cn] > 0) & (span_in[rn, cn] >= 1.0)
             rn, cn, Ln = rn[ok], cn[ok], Ln[ok]
             r_, c_ = np.concatenate([r_, rn]), np.concatenate([c_, cn])
             t_in = np.concatenate([t_in, bnd[rn, cn]])
@@ -1422,13 +1423,12 @@ class _Renderer:
                     cen += np.bincount(ip, weights=(a1 - a0) * (a0 + a1), minlength=len(rr))
                     np.minimum.at(first, ip, a0)
                 span = u1 - u0
-                if ENTRY_SUBSAMPLES:
-                    # steps the medium starts in, past their start: where it is entered (the
-                    # first inside piece's start, in t) and how long the inside part is
-                    ent = np.nonzero((frac > 0) & (frac < span) & (first > u0))[0]
-                    if len(ent):
-                        entries = (part[ent // C], ent % C,
-                                   first[ent] + np.repeat(tm[:, 0], C)[ent], frac[ent])
+                # steps the medium starts in, past their start: where it is entered (the first
+                # inside piece's start, in t) and how long the inside part is (_entry_light)
+                ent = np.nonzero((frac > 0) & (frac < span) & (first > u0))[0]
+                if len(ent):
+                    entries = (part[ent // C], ent % C,
+                               first[ent] + np.repeat(tm[:, 0], C)[ent], frac[ent])
                 # the light and the texture are sampled at the centre of the inside part of a
                 # partly inside step (at a boundary the light changes fastest)
                 cut = (frac > 0) & (frac < span)
@@ -1515,7 +1515,7 @@ class _Renderer:
                 Sn *= fac[..., None]
                 S[need] = Sn
             if entries is not None:
-                self._entry_light(obj, rows, entries, bnd, sg, S, ctx, rig)
+                self._entry_light(obj, rows, entries, bnd, sg, span_in, S, ctx, rig)
             if self.cscene.surfaces and C > 1 and len(lit):
                 self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig)
             ji = alb * (sg[..., None] * S)
