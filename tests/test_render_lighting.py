@@ -434,7 +434,9 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
     last one, counted whole or not at all, erred by up to sigma h / 2: 0.2 at sigma 200) and the
     camera ray's first 16 steps are cut in 8 each (below a lit surface the light falls as the
     square root of the depth where the sun grazes it: whole steps there left this truth 3 %
-    from its value at h / 8 at sigma 200; so cut, h and h / 2 agree to 0.1 %)."""
+    from its value at h / 8 at sigma 200; so cut, h and h / 2 agree to 0.1 %).  Textured and
+    hard-edged, the camera steps are cut so too and a shadow ray's last step ends at the
+    surface, sampled at its own middle."""
     E, albedo = (_SIDE[k] for k in ("E", "albedo"))
     lamp = np.array(_SIDE_LAMP["position"])
     intensity = _SIDE_LAMP["power"] / (4.0 * math.pi)
@@ -450,7 +452,7 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
     rad, tau = np.zeros(len(o)), np.zeros(len(o))
     n = int(np.ceil(np.max(np.where(np.isfinite(t0), t1 - t0, 0.0)) / h))
     exact_light = edge == 0 and not textured
-    if exact_light:
+    if edge == 0:
         # (start, length) of each camera step below the surface: the first 16 cut in 8
         steps = [(i * h / 8, h / 8) for i in range(128)] + [(k * h, h) for k in range(16, n)]
     else:
@@ -475,6 +477,13 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
             irradiance = intensity / dist ** 2
         if exact_light:
             tau_light = sigma * np.maximum(t_exit, 0.0)
+        elif edge == 0:
+            # the last step cut at the surface, sampled at its own middle
+            k = np.arange(int(np.ceil(t_exit.max() / h)))
+            w = np.clip(t_exit[:, None] - k[None, :] * h, 0.0, h)
+            ss = k[None, :] * h + 0.5 * w
+            q = p[:, None, :] + ss[:, :, None] * toward[:, None, :]
+            tau_light = (sig(q) * w).sum(axis=1)
         else:
             ss = (np.arange(int(np.ceil(t_exit.max() / h))) + 0.5) * h
             q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
@@ -567,6 +576,18 @@ def test_dense_hard_edged_side_lit_sphere_within_the_tolerance(sigma, tol, light
     entry light alone 1.1 % at (20, 0.01).  Truth: the brute force (steps of 0.002, the
     first 16 cut in 8, the shadow rays' optical depth exact: test below)."""
     assert _side_lit_error(sigma, tol, light, edge=0.0) <= tol
+
+
+@pytest.mark.parametrize("sigma,tol,h", [(20.0, 0.01, 0.004), (200.0, 0.01, 0.002),
+                                         (200.0, 0.003, 0.002)])
+def test_dense_textured_hard_edged_side_lit_sphere_within_the_tolerance(sigma, tol, h):
+    """The hard-edged side-lit sphere with the noise texture on its density: the entry step's
+    light at 4 depths and the untrusted entry-table lookups on (marched) shadow rays hold it
+    too.  It erred 1.21 / 2.33 / 1.01 % at (sigma, tolerance) (20, 0.01) / (200, 0.01) /
+    (200, 0.003) before.  Truth: the brute force, its camera steps cut near the surface and
+    each shadow ray's last step ending at it (halving h changes it by 0.019 % at sigma 20,
+    0.037 % at sigma 200)."""
+    assert _side_lit_error(sigma, tol, "sun", textured=True, h=h, edge=0.0) <= tol
 
 
 def test_hard_edged_sphere_truth_converges():
