@@ -457,3 +457,24 @@ def test_marched_optical_depth_is_the_integral_and_hands_over_to_the_grid():
     assert np.all(dense[deep] >= 16.0)
     ok = 10.0 * want < 15.0
     assert np.all(np.abs(dense[ok] - 10.0 * want[ok]) <= 10.0 * h * h * sigma0 + 1e-9)
+
+
+def test_entry_exact_cells_reaches_every_grid():
+    """Quality "entry_exact_cells" (the renderer's, for hard-edged media) is set on every grid
+    the rig looks up: a sun's, a point light's cube map faces (a light inside the volumes' box)
+    and the occluded sky's; without it, on none."""
+    def dens(p):
+        return np.where(np.einsum("ij,ij->i", p, p) <= 1.0, 20.0, 0.0)
+    b = (np.full(3, -1.0), np.full(3, 1.0))
+    lights = [dict(SUN, direction=[1.0, 0.2, -0.3]),
+              {"type": "point", "position": [0.0, 0.0, 0.9], "power": 100.0},
+              {"type": "ambient", "color": [0.2] * 3, "occlusion": True}]
+    q = {"tolerance": 0.05, "light_grid_nodes": 2e5}
+    rig = LightRig(lights, dens, b, dict(q, entry_exact_cells=1.0))
+    grids = list(rig._all_grids())
+    point = [e for e in rig.entries if e["kind"] == "point"][0]["shadow"]
+    assert point.faces is not None and len(point.all_grids) >= 5        # a cube map
+    assert len(grids) == 1 + len(point.all_grids) + 1
+    assert all(g.entry_exact_cells == 1.0 for g in grids)
+    plain = LightRig(lights, dens, b, q)
+    assert all(g.entry_exact_cells is None for g in plain._all_grids())

@@ -854,14 +854,17 @@ class _PointShadow:
         self.L = L
 
     @property
+    def all_grids(self):
+        """Its frustum grid, or the cube map's face grids."""
+        return self.grids if self.faces is None else [f[2] for f in self.faces]
+
+    @property
     def evaluated(self):
-        gs = self.grids if self.faces is None else [f[2] for f in self.faces]
-        return sum(g.evaluated for g in gs)
+        return sum(g.evaluated for g in self.all_grids)
 
     @property
     def nodes(self):
-        gs = self.grids if self.faces is None else [f[2] for f in self.faces]
-        return sum(int(np.prod(g.shape)) for g in gs)
+        return sum(int(np.prod(g.shape)) for g in self.all_grids)
 
     def optical_depth(self, points, spread=False):
         """tau at points; with spread, (tau, spread) as PerspectiveGrid.optical_depth."""
@@ -986,22 +989,30 @@ class LightRig:
                 self.entries.append(e)
             else:
                 raise ValueError(f"unknown light type {t!r}")
-        eec = q.get("entry_exact_cells")
-        if eec is not None:
-            for e in self.entries:
-                for g in ([g for _, g in e.get("grids", [])]
-                          + (e["shadow"].grids if e.get("shadow") is not None else [])):
-                    g.entry_exact_cells = float(eec)
         if np.any(self.ambient_occluded > 0):
             self._ao_grid = DirectionalGrid(density, self.bounds, (0.0, 0.0, -1.0), self.h_across,
                                             self.h_along, opaque, cancel, self.max_nodes, self.fine_dtau,
                                             **build)
             nodes += int(np.prod(self._ao_grid.shape))
             evaluated += self._ao_grid.evaluated
+        eec = q.get("entry_exact_cells")
+        if eec is not None:
+            for g in self._all_grids():
+                g.entry_exact_cells = float(eec)
         self.stats = {"light_grid_nodes": nodes, "light_grid_density_evaluations": evaluated,
                       "light_grid_spacing": self.h_across, "light_build_seconds": time.perf_counter() - t0}
 
     # ---------------------------------------------------------------- helpers
+    def _all_grids(self):
+        """Every grid the rig looks up: the suns', the point lights', the occluded sky's."""
+        for e in self.entries:
+            for _, g in e.get("grids", []):
+                yield g
+            if e.get("shadow") is not None:
+                yield from e["shadow"].all_grids
+        if self._ao_grid is not None:
+            yield self._ao_grid
+
     def _exact_where_spread(self, tau, spr, points_of, dirs_of, dist_of, cache, grid=None):
         """tau (in place) with the lookups whose columns' transmittances spread by more than
         ``exact_spread`` replaced by ``exact`` along their shadow rays: points_of(ex),

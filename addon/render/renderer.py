@@ -393,6 +393,7 @@ class _Renderer:
                                  f"got {occ.shape}")
             self.occluder = np.where(np.isfinite(occ) & (occ > 0), occ, np.inf).ravel()
         self.volumes = [o for o in self.cscene.objects if o.kind == "volume"]
+        self.hard_edged = any(o.edge == 0 and o.sigma0 > 0 for o in self.volumes)
         self.rig = None
         self._rig_args = None
         self._rig_job = None
@@ -414,7 +415,7 @@ class _Renderer:
                 # 0.24 % with 6.2x (bench: peak RSS 0.87 GB)
                 q["shadow_feature"] = feat
                 q["light_grid_nodes"] = 6e6 * min(8.0, max(1.0, 0.01 / max(self.st.tol, 1e-12)) ** 1.6)
-            if any(o.edge == 0 and o.sigma0 > 0 for o in self.volumes):
+            if self.hard_edged:
                 # a hard surface the light enters through: where it grazes the surface the entry
                 # tables' entry, interpolated between columns, can be off by more than a cell
                 # next to it (a side-lit hard-edged sphere of sigma 20 erred 1.1 % at tolerance
@@ -467,7 +468,7 @@ class _Renderer:
         if self.volumes:
             h_along = max(h_along, grid_spacing(self.rig.bounds, dict(q, tolerance=1.0))[1])
         if self.volumes and (max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
-                             or any(o.edge == 0 and o.sigma0 > 0 for o in self.volumes)):
+                             or self.hard_edged):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light, a textured one on average): its terminator and its
             # self-shadows' edges are sharper than the grid resolves, so the lookups the
@@ -1285,28 +1286,27 @@ class _Renderer:
         rays).  entries: (row, column, t where the medium starts, length inside) of those
         steps; span_in: the fraction of each step inside the medium."""
         r_, c_, t_in, ln = entries
-        dl = np.take(ctx["dlen"], rows[r_])
-        # sg is the medium's extinction spread over the whole step: its own, times L / ln
-        tau = sg[r_, c_].astype(np.float64) * (bnd[r_, c_ + 1] - bnd[r_, c_]) * dl
+
+        def step_tau(r, c):
+            # sg is the medium's extinction spread over the whole step: the step's optical depth
+            return sg[r, c].astype(np.float64) * (bnd[r, c + 1] - bnd[r, c]) \
+                * np.take(ctx["dlen"], rows[r])
+        tau = step_tau(r_, c_)
         # where the part holds little, the light's steepest fall runs on into the next step:
         # that one too, where it lies wholly inside
-        C = sg.shape[1]
-        nx = np.nonzero((tau < 1.0) & (c_ + 1 < C))[0]
+        nx = np.nonzero((tau < 1.0) & (c_ + 1 < sg.shape[1]))[0]
         if len(nx):
             rn, cn = r_[nx], c_[nx] + 1
-            Ln = bnd[rn, cn + 1] - bnd[rn, cn]
-            ok = (Ln > 0) & (sg[rn, cn] > 0) & (span_in[rn, cn] >= 1.0)
-            rn, cn, Ln = rn[ok], cn[ok], Ln[ok]
+            ok = (bnd[rn, cn + 1] > bnd[rn, cn]) & (sg[rn, cn] > 0) & (span_in[rn, cn] >= 1.0)
+            rn, cn = rn[ok], cn[ok]
             r_, c_ = np.concatenate([r_, rn]), np.concatenate([c_, cn])
             t_in = np.concatenate([t_in, bnd[rn, cn]])
-            ln = np.concatenate([ln, Ln])
-            dn = np.take(ctx["dlen"], rows[rn])
-            tau = np.concatenate([tau, sg[rn, cn].astype(np.float64) * Ln * dn])
-            dl = np.concatenate([dl, dn])
+            ln = np.concatenate([ln, bnd[rn, cn + 1] - bnd[rn, cn]])
+            tau = np.concatenate([tau, step_tau(rn, cn)])
         keep = np.nonzero(tau > ENTRY_MIN_TAU)[0]
         if len(keep) == 0:
             return
-        r_, c_, t_in, ln, tau, dl = r_[keep], c_[keep], t_in[keep], ln[keep], tau[keep], dl[keep]
+        r_, c_, t_in, ln, tau = r_[keep], c_[keep], t_in[keep], ln[keep], tau[keep]
         M = ENTRY_SUBSAMPLES
         q = (np.arange(M) + 0.5) / M
         op = -np.expm1(-tau)                                    # the part's opacity
@@ -1427,8 +1427,7 @@ class _Renderer:
                 # inside piece's start, in t) and how long the inside part is (_entry_light)
                 ent = np.nonzero((frac > 0) & (frac < span) & (first > u0))[0]
                 if len(ent):
-                    entries = (part[ent // C], ent % C,
-                               first[ent] + np.repeat(tm[:, 0], C)[ent], frac[ent])
+                    entries = (part[ent // C], ent % C, first[ent] + tm[ent // C, 0], frac[ent])
                 # the light and the texture are sampled at the centre of the inside part of a
                 # partly inside step (at a boundary the light changes fastest)
                 cut = (frac > 0) & (frac < span)

@@ -47,15 +47,13 @@ def _mean(g0, gm, g1):
     return out, lo, hi, reach
 
 
-def _crossing_mean(g0, p, q, below=None, above=None):
+def _crossing_mean(g0, p, q, below, above):
     """Mean over [0, 1] of clamp(g, 0, 1), g = g0 + p x + q x^2: clamp(g, 0, 1) =
     max(g, 0) - max(g - 1, 0), each the integral of g - level over where it is positive.
-    below, above (optional masks): where g may fall below 0 and rise above 1 on [0, 1];
-    elsewhere max(g, 0) is g, integrated as a quadratic, and max(g - 1, 0) is 0 (most steps
-    cross one end of the band only: half the root finding)."""
+    below, above (masks): where g may fall below 0 and rise above 1 on [0, 1]; elsewhere
+    max(g, 0) is g, integrated as a quadratic, and max(g - 1, 0) is 0 (a step crossing one
+    end of the band: half the root finding)."""
     one = g0.dtype.type(1.0)
-    if below is None:
-        return np.clip(_positive_part(g0, p, q) - _positive_part(g0 - one, p, q), 0.0, 1.0)
     f = g0.dtype.type
     out = g0 + f(0.5) * p + f(1.0 / 3.0) * q
     b = np.flatnonzero(below)
