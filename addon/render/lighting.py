@@ -1013,12 +1013,18 @@ class LightRig:
         if self._ao_grid is not None:
             yield self._ao_grid
 
-    def _exact_where_spread(self, tau, spr, points_of, dirs_of, dist_of, cache, grid=None):
+    def _exact_where_spread(self, tau, spr, points_of, dirs_of, dist_of, cache, grid=None,
+                            weight=None):
         """tau (in place) with the lookups whose columns' transmittances spread by more than
         ``exact_spread`` replaced by ``exact`` along their shadow rays: points_of(ex),
         dirs_of(ex) (unit, toward the light), dist_of(ex) give those of lookups ex; cache (a
         dict or None) counts them; grid: the light's grid (or _PointShadow), which ``exact``
-        may read beyond where it trusts it (_trusted_rest)."""
+        may read beyond where it trusts it (_trusted_rest).  weight (optional, per lookup, at
+        most 1): how much the point counts in the image, the camera's transmittance to it; the
+        spread is weighed by it (a lookup behind most of a ray's opacity adds little of its
+        error to the pixel)."""
+        if weight is not None:
+            spr = spr * weight
         ex = np.flatnonzero(spr > self.exact_spread)
         if len(ex):
             tau[ex] = self.exact(points_of(ex), dirs_of(ex), dist_of(ex),
@@ -1041,22 +1047,25 @@ class LightRig:
         return (lambda ex: np.broadcast_to(-g.w, (len(ex), 3)),
                 lambda ex: np.full(len(ex), np.inf))
 
-    def _grid_tau(self, g, points, dirs_of, dist_of, cache):
+    def _grid_tau(self, g, points, dirs_of, dist_of, cache, weight=None):
         """Optical depth at points from g (a grid or _PointShadow: optical_depth(points,
-        spread)), exact where its columns spread when ``exact`` is set (_exact_where_spread)."""
+        spread)), exact where its columns spread when ``exact`` is set (_exact_where_spread,
+        weight its)."""
         if self.exact is None:
             return g.optical_depth(points)
         tau, spr = g.optical_depth(points, spread=True)
         return self._exact_where_spread(tau, spr, lambda ex: points[ex], dirs_of, dist_of, cache,
-                                        grid=g)
+                                        grid=g, weight=weight)
 
-    def _ao_tau(self, points, cache=None):
+    def _ao_tau(self, points, cache=None, weight=None):
         """The ambient occlusion grid's optical depth at points (the sky straight above)."""
-        return self._grid_tau(self._ao_grid, points, *self._sun_rays(self._ao_grid), cache)
+        return self._grid_tau(self._ao_grid, points, *self._sun_rays(self._ao_grid), cache,
+                              weight)
 
-    def _sun_tau(self, e, points, cache=None):
+    def _sun_tau(self, e, points, cache=None, weight=None):
         """(weight, tau) per grid of sun e at points."""
-        return [(w, self._grid_tau(g, points, *self._sun_rays(g), cache)) for w, g in e["grids"]]
+        return [(w, self._grid_tau(g, points, *self._sun_rays(g), cache, weight))
+                for w, g in e["grids"]]
 
     def _point_geometry(self, e, points):
         """Travel direction (n,3), irradiance factor 1/(...) (n,) for volumes, distance (n,)."""
@@ -1095,17 +1104,18 @@ class LightRig:
                     out.append(np.ones(len(points)))
         return out
 
-    def _point_tau(self, e, points, dirs, dist, cache=None):
+    def _point_tau(self, e, points, dirs, dist, cache=None, weight=None):
         """Optical depth from points toward point light e (dirs: from the light to the points,
         dist: how far), from its shadow grids (_grid_tau)."""
         if e["shadow"] is None:
             return np.zeros(len(points))
         return self._grid_tau(e["shadow"], points, lambda ex: -dirs[ex], lambda ex: dist[ex],
-                              cache)
+                              cache, weight)
 
-    def inscatter(self, points, ray_dirs, g=0.0, g2=0.0, blend=0.0, cache=None):
+    def inscatter(self, points, ray_dirs, g=0.0, g2=0.0, blend=0.0, cache=None, weight=None):
         """S (n,3) such that the volume source is j = emission + albedo * sigma * S (cache: as
-        inscatter_rays', for its counts)."""
+        inscatter_rays', for its counts; weight: each point's weight in the image, as
+        _exact_where_spread's)."""
         points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
         n = len(points)
         rd = np.broadcast_to(np.asarray(ray_dirs, dtype=np.float64).reshape(-1, 3), (n, 3))
@@ -1115,11 +1125,11 @@ class LightRig:
         S = np.zeros((n, 3))
         S += self.ambient
         if self._ao_grid is not None:
-            S += np.exp(-self._ao_tau(points, cache))[:, None] * self.ambient_occluded
+            S += np.exp(-self._ao_tau(points, cache, weight))[:, None] * self.ambient_occluded
         for e in self.entries:
             if e["kind"] == "sun":
                 cos = -(rd @ e["dir"])
-                taus = self._sun_tau(e, points, cache) if e["grids"] else [(1.0, np.zeros(n))]
+                taus = self._sun_tau(e, points, cache, weight) if e["grids"] else [(1.0, np.zeros(n))]
                 acc = np.zeros(n)
                 for ka, kb, kc in self.octaves:
                     T = sum(w * np.exp(-ka * t) for w, t in taus)
@@ -1128,19 +1138,21 @@ class LightRig:
             elif e["kind"] == "point":
                 dirs, inv, dist = self._point_geometry(e, points)
                 cos = -np.einsum("ij,ij->i", rd, dirs)
-                tau = self._point_tau(e, points, dirs, dist, cache)
+                tau = self._point_tau(e, points, dirs, dist, cache, weight)
                 acc = np.zeros(n)
                 for ka, kb, kc in self.octaves:
                     acc += kb * phase(cos, kc * g, kc * g2, blend) * np.exp(-ka * tau)
                 S += (acc * inv)[:, None] * e["I"]
         return S
 
-    def inscatter_rays(self, origins, dirs, udirs, r, t, g=0.0, g2=0.0, blend=0.0, cache=None):
+    def inscatter_rays(self, origins, dirs, udirs, r, t, g=0.0, g2=0.0, blend=0.0, cache=None,
+                       weight=None):
         """inscatter at the points origins[r] + t dirs[r] of a batch of rays, seen along
         udirs[r] (unit): the same S, computed faster where it can be.  For a sun the phase is
         constant along a ray, and its grids are looked up at coordinates stepped along each ray
         (grid-space origin + t x grid-space direction, float32); other lights take points.
-        cache: a dict owned by the caller for one batch of rays (grid frames, per-ray phases)."""
+        cache: a dict owned by the caller for one batch of rays (grid frames, per-ray phases);
+        weight: each point's weight in the image (_exact_where_spread)."""
         cache = {} if cache is None else cache
         r = np.asarray(r)
         t = np.asarray(t, dtype=np.float64)
@@ -1175,7 +1187,7 @@ class LightRig:
                                     + np.take(t, ex)[:, None] * np.take(dirs, re, axis=0))
                         taus.append((w, self._exact_where_spread(tau, spr, points_of,
                                                                  *self._sun_rays(grid), cache,
-                                                                 grid=grid)))
+                                                                 grid=grid, weight=weight)))
                 else:
                     taus = [(1.0, np.zeros(m))]
                 acc = np.zeros(m, dtype=np.float32)
@@ -1197,11 +1209,11 @@ class LightRig:
                 one.ambient = np.zeros(3)
                 one._ao_grid = None
                 S += one.inscatter(pts, np.take(udirs, r, axis=0), g, g2, blend,
-                                   cache=cache).astype(np.float32)
+                                   cache=cache, weight=weight).astype(np.float32)
         if self._ao_grid is not None:
             if pts is None:
                 pts = np.take(origins, r, axis=0) + t[:, None] * np.take(dirs, r, axis=0)
-            S += (np.exp(-self._ao_tau(pts, cache))[:, None]
+            S += (np.exp(-self._ao_tau(pts, cache, weight))[:, None]
                   * self.ambient_occluded).astype(np.float32)
         return S
 

@@ -1462,11 +1462,20 @@ class _Renderer:
             rig = self._light_rig()
             lit = np.flatnonzero(sg > 0)
             S = np.zeros((m, C, 3), dtype=f32)
-            S.reshape(-1, 3)[lit] = rig.inscatter_rays(
-                ctx["origins"], ctx["dirs"], ctx["film"].udirs, np.take(rows, lit // C),
-                np.take(tl, lit), *obj.phase, cache=ctx.setdefault("light_cache", {}))
             L = bnd[:, 1:] - bnd[:, :-1]
             tau = sg * (L * np.take(ctx["dlen"], rows)[:, None]).astype(f32)
+            # each sample's weight in the image: the camera's transmittance to the step's
+            # middle (this volume's steps only: others sharing the pass would lower it).  The
+            # exact shadow rays go where a lookup's spread times it is large: behind most of a
+            # ray's opacity the grid's error reaches the pixel diminished (the dense target,
+            # sigma0 200, at tolerance 0.01: 46 % fewer exact rays, 0.33 -> 0.44 % error)
+            wt = None
+            if rig.exact is not None and len(lit):
+                wt = ctx["film"].T[rows][:, None] * np.exp(f32(0.5) * tau - np.cumsum(tau, axis=1))
+            S.reshape(-1, 3)[lit] = rig.inscatter_rays(
+                ctx["origins"], ctx["dirs"], ctx["film"].udirs, np.take(rows, lit // C),
+                np.take(tl, lit), *obj.phase, cache=ctx.setdefault("light_cache", {}),
+                weight=None if wt is None else np.take(wt, lit))
             # the light decays fast across the steps of a dense medium: the midpoint sample is
             # corrected as if it decayed exponentially across the step, at the rate between
             # neighbouring samples (or toward a second sample at the end of the step's medium
@@ -1486,7 +1495,8 @@ class _Renderer:
                     half = 0.5 * Lin[li2, lc2]
                     S2 = rig.inscatter_rays(ctx["origins"], ctx["dirs"], ctx["film"].udirs,
                                                  rows[need[li2]], tn[li2, lc2] + half, *obj.phase,
-                                                 cache=ctx["light_cache"])
+                                                 cache=ctx["light_cache"],
+                                                 weight=None if wt is None else wt[need[li2], lc2])
                     q2 = S2.sum(axis=1)
                     with np.errstate(divide="ignore", invalid="ignore"):
                         r2 = np.log(q[li2, lc2] / q2) / half
