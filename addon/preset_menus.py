@@ -25,7 +25,7 @@ LOOK_VALUES = [f"bpy.context.object.fclouds.{k}" for k in (
     "noise_gain", "noise_lacunarity", "noise_stretch", "noise_resolution")]
 QUALITY_VALUES = [f"bpy.context.scene.fclouds.{k}" for k in (
     "quality_preset", "tolerance", "samples_per_pixel", "transmittance_epsilon", "use_max_step", "max_step",
-    "jitter", "leaf_tile")]
+    "jitter", "leaf_tile", "adaptive_pixels")]
 
 
 def user_preset_dir(subdir, create=True):

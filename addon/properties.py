@@ -269,6 +269,10 @@ class FCLOUDS_PG_scene(bpy.types.PropertyGroup):
                          description="Jitter sample positions inside pixels")
     seed: IntProperty(name="Seed", default=0, min=0,
                       description="Random seed of the sample jitter")
+    adaptive_pixels: BoolProperty(
+        name="Adaptive Pixels", default=True,
+        description="At tolerance 0.02 or more with 1 sample per pixel, trace every second "
+                    "pixel first and the others only where their traced neighbours disagree")
     use_multiple_scattering: BoolProperty(
         name="Multiple Scattering", default=False,
         description="Approximate light scattered more than once (Wrenninge octaves): brighter, "

@@ -77,7 +77,7 @@ def test_minimal_scene_normalized_defaults():
     assert n["lights"] == [] and n["atmosphere"] is None
     assert n["render"] == {"samples_per_pixel": 1, "transmittance_epsilon": 1e-3, "tolerance": 1e-3,
                            "max_step": None, "jitter": True, "seed": 0, "leaf_tile": 16, "threads": 0,
-                           "parallel": "auto",
+                           "parallel": "auto", "adaptive_pixels": True,
                            "multiple_scattering": None}
 
 
@@ -679,16 +679,19 @@ def test_atmosphere():
 def test_render_settings():
     R = lambda **kw: with_(lambda d: d.update(render=kw))  # noqa: E731
     n = S.validate(R(samples_per_pixel=16, max_step=0.5, jitter=False, seed=3, leaf_tile=32, threads=4,
-                     tolerance=1e-6, transmittance_epsilon=0, parallel="processes"))
+                     tolerance=1e-6, transmittance_epsilon=0, parallel="processes",
+                     adaptive_pixels=False))
     assert n["render"] == {"samples_per_pixel": 16, "transmittance_epsilon": 0.0, "tolerance": 1e-6,
                            "max_step": 0.5, "jitter": False, "seed": 3, "leaf_tile": 32, "threads": 4,
-                           "parallel": "processes", "multiple_scattering": None}
+                           "parallel": "processes", "adaptive_pixels": False,
+                           "multiple_scattering": None}
     assert_problem(R(samples_per_pixel=0), "render.samples_per_pixel", "1..4096")
     assert_problem(R(samples_per_pixel=5000), "render.samples_per_pixel", "1..4096")
     assert_problem(R(transmittance_epsilon=0.6), "render.transmittance_epsilon", "[0, 0.5]")
     assert_problem(R(tolerance=0), "render.tolerance", "[1e-6, 0.5]")
     assert_problem(R(max_step=0), "render.max_step", "> 0")
     assert_problem(R(jitter="yes"), "render.jitter", "expected true or false")
+    assert_problem(R(adaptive_pixels=1), "render.adaptive_pixels", "expected true or false")
     assert_problem(R(seed=1.5), "render.seed", "expected an integer")
     assert_problem(R(leaf_tile=3), "render.leaf_tile", "must be one of 1, 2, 4, 8, 16, 32")
     assert_problem(R(threads=-1), "render.threads", "≥ 0")

@@ -28,7 +28,7 @@ from .indexing import ranges
 from .lighting import TAU_CAP
 from .objects import compile_scene
 from .subdivision import subdivide
-from . import brightness, parallel, quadrics as qd, softedge, zscan
+from . import adaptive, brightness, parallel, quadrics as qd, softedge, zscan
 from .allocator import reuse_freed_memory
 from .blas import single_threaded_blas
 
@@ -89,6 +89,7 @@ class _Settings:
         self.leaf = int(r.get("leaf_tile", 16))
         self.multiple_scattering = r.get("multiple_scattering")
         self.parallel = r.get("parallel", "auto")
+        self.adaptive_pixels = bool(r.get("adaptive_pixels", True))
         self.background = np.asarray(scene.get("background", [0, 0, 0]), dtype=np.float64)
         self.film_transparent = bool(scene.get("film_transparent", False))
         lights = scene.get("lights", []) or []
@@ -246,8 +247,9 @@ def _medium_span(objs):
     return span
 
 
-def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
-    """Rays of a list of leaf tiles: for each tile its pixels (cropped) x samples.
+def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets, keep=None):
+    """Rays of a list of leaf tiles: for each tile its pixels (cropped) x samples; keep
+    (optional, (tiles, leaf * leaf) bool, row-major within the tile): only those pixels.
 
     Returns ray arrays and, per tile, the start and count of its rays."""
     W, H = camera.width, camera.height
@@ -256,6 +258,8 @@ def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets):
     px = tiles_x0[:, None] + ox[None, :]
     py = tiles_y0[:, None] + oy[None, :]
     valid = (px < W) & (py < H)
+    if keep is not None:
+        valid &= keep
     count = valid.sum(axis=1) * spp
     px, py = px[valid], py[valid]
     pix = py * W + px
@@ -427,6 +431,11 @@ class _Renderer:
             # built by _build_rig while run() subdivides
             self._rig_args = (scene.get("lights", []), dens, box, q)
         self.adaptive_steps = True
+        # adaptive pixels (adaptive.py): a lattice of pixels first, the rest where it disagrees
+        st = self.st
+        self.adaptive = adaptive.theta(st.tol) if (
+            st.adaptive_pixels and st.tol >= adaptive.MIN_TOLERANCE and st.spp == 1
+            and self.occluder is None and not self.cscene.surfaces and st.leaf >= 4) else None
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
         self.stats["mode"] = "exact" if self.exact else "marched"
 
@@ -645,8 +654,10 @@ class _Renderer:
             bleaves = np.sort(p["order"][p["bstart"][bi]:p["bend"][bi]])
             if len(bleaves) == 0 and not p["tile_empty"]:
                 return None
-            film, pix = self._render_batch(b_tiles, bleaves, p["ntx"], p["offsets"],
-                                           p["pair_order"], p["pstart"])
+            args = (b_tiles, bleaves, p["ntx"], p["offsets"], p["pair_order"], p["pstart"])
+            if self.adaptive is not None:
+                return self._adaptive_batch(args) + (self._local.stats,)
+            film, pix = self._render_batch(*args)
             return pix, film.rgb, film.T, film.depth, self._local.stats
         finally:
             self._local.stats = None
@@ -695,12 +706,44 @@ class _Renderer:
         rgba, depth, T = out.images()
         return RenderResult(rgba, depth, T, self._stats)
 
-    def _render_batch(self, b_tiles, bleaves, ntx, offsets, pair_order, pstart):
-        """The rays of one batch of tiles through surfaces, volumes, atmosphere, background."""
+    def _adaptive_batch(self, args):
+        """(pix, rgb, T, depth) of a batch's tiles from the lattice's rays and those of the
+        pixels where it disagrees, the others its neighbours' mean (adaptive.py)."""
+        b_tiles, ntx = args[0], args[2]
+        leaf, W, H = self.st.leaf, self.camera.width, self.camera.height
+        tx0 = (b_tiles % ntx) * leaf
+        ty0 = (b_tiles // ntx) * leaf
+        nt = len(b_tiles)
+        V = np.zeros((nt * leaf * leaf, 5))
+
+        def put(film, pix):
+            px, py = pix % W, pix // W
+            slot = np.searchsorted(b_tiles, (py // leaf) * ntx + px // leaf)
+            at = slot * (leaf * leaf) + (py % leaf) * leaf + px % leaf
+            V[at, :3] = film.rgb
+            V[at, 3] = film.T
+            V[at, 4] = film.depth
+        lat = adaptive.lattice(tx0, ty0, leaf, W, H)
+        put(*self._render_batch(*args, keep=lat))
+        trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, self.adaptive)
+        if trace.any():
+            put(*self._render_batch(*args, keep=trace))
+        # every valid pixel of the tiles
+        ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
+        px = tx0[:, None] + ox.ravel()[None, :]
+        py = ty0[:, None] + oy.ravel()[None, :]
+        valid = ((px < W) & (py < H)).ravel()
+        pix = (py * W + px).ravel()[valid]
+        v = V[valid]
+        return pix, v[:, :3], v[:, 3], v[:, 4]
+
+    def _render_batch(self, b_tiles, bleaves, ntx, offsets, pair_order, pstart, keep=None):
+        """The rays of one batch of tiles through surfaces, volumes, atmosphere, background
+        (keep: only those pixels of the tiles, _tile_rays)."""
         cam, st, leaves, leaf = self.camera, self.st, self.leaves, self.st.leaf
         tx0 = (b_tiles % ntx) * leaf
         ty0 = (b_tiles // ntx) * leaf
-        pix, sidx, x, y, rstart, rcount = _tile_rays(cam, tx0, ty0, leaf, st.spp, offsets)
+        pix, sidx, x, y, rstart, rcount = _tile_rays(cam, tx0, ty0, leaf, st.spp, offsets, keep)
         origins, dirs = cam.rays(x, y)
         n = len(pix)
         self.stats["rays"] += n

@@ -843,7 +843,8 @@ def _atmosphere(c, v, path="atmosphere"):
 def _render(c, v, path="render"):
     v = {} if v is None else v
     if c.obj(v, path, {"samples_per_pixel", "transmittance_epsilon", "tolerance", "max_step", "jitter",
-                       "seed", "leaf_tile", "threads", "parallel", "multiple_scattering"}) is None:
+                       "seed", "leaf_tile", "threads", "parallel", "multiple_scattering",
+                       "adaptive_pixels"}) is None:
         return _BAD
     g = lambda k, d: c.get(v, k, d)  # noqa: E731
     p = lambda k: _join(path, k)  # noqa: E731
@@ -854,6 +855,7 @@ def _render(c, v, path="render"):
         "max_step": None if g("max_step", None) is None
         else c.num(v["max_step"], p("max_step"), 0.0, lo_open=True, absurd=MAX_DIST),
         "jitter": c.boolean(g("jitter", True), p("jitter")),
+        "adaptive_pixels": c.boolean(g("adaptive_pixels", True), p("adaptive_pixels")),
         "seed": c.num(g("seed", 0), p("seed"), 0, integer=True, absurd=MAX_SEED),
         "leaf_tile": _BAD,
         "threads": c.num(g("threads", 0), p("threads"), 0, integer=True, absurd=65536),

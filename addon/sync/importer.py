@@ -214,7 +214,8 @@ def apply_settings(data, scene):
     sfc = scene.fclouds
     r = data.get("render") or {}
     sfc.quality_preset = "CUSTOM"
-    for k in ("samples_per_pixel", "transmittance_epsilon", "tolerance", "jitter", "seed"):
+    for k in ("samples_per_pixel", "transmittance_epsilon", "tolerance", "jitter", "seed",
+              "adaptive_pixels"):
         if k in r and r[k] is not None:
             setattr(sfc, k, r[k])
     if r.get("max_step") is not None:

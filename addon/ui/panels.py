@@ -242,6 +242,7 @@ class FCLOUDS_PT_render(_RenderPanel, bpy.types.Panel):
         col.prop(sfc, "jitter")
         col.prop(sfc, "seed")
         col.prop(sfc, "leaf_tile")
+        col.prop(sfc, "adaptive_pixels")
         col.prop(sfc, "use_multiple_scattering")
         if sfc.use_multiple_scattering:
             for k in ("ms_octaves", "ms_a", "ms_b", "ms_c"):

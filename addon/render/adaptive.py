@@ -1,0 +1,119 @@
+"""Adaptive pixels: a loose tolerance traces every second pixel first, the rest where needed.
+
+At the loose tolerances of previews most of an image is smooth at the scale of a pixel: a
+cloud's inside varies over many pixels, the sky not at all.  With one ray a pixel and a
+tolerance of ``MIN_TOLERANCE`` or more the renderer traces, tile by tile, a lattice of pixels
+first -- the even columns and rows of each leaf tile and its last column and row, so that a tile
+depends on no other -- and every other pixel of the tile lies between two lattice pixels (an odd
+column or row) or four (both).  Such a pixel is traced too where its lattice neighbours
+disagree by more than ``theta(tolerance)`` (2 x the tolerance, at most 0.25):
+
+* in colour, by more than theta times their mean brightness (at least a quarter of the mean
+  brightness of the tile's lattice, so the dark sky over a dim cloud is not held to a
+  relative bound of its own);
+* in alpha (1 - T), by more than theta;
+* in depth, where some of them have one and some not (the pass's T = 0.5 contour runs between
+  them), or where theirs differ by more than theta / 10 of the nearest.
+
+Elsewhere it takes its neighbours' mean (the bilinear interpolation at its position).  On the
+benchmark's reference images (bench/: the converged 320 x 180 images) this interpolation alone
+errs 0.07 / 0.16 / 0.20 % (target / demo / wispy) at theta 0.05 and 0.24 / 0.34 / 0.58 % at
+0.2, tracing 51 / 70 / 92 % and 43 / 42 / 42 % of the covered pixels.
+
+What it cannot see: a feature narrower than two pixels that lies wholly between lattice pixels
+(a thread of cloud along an odd column) is lost, as it would be at half the resolution.  Off for
+several samples a pixel, for an occluder's depths (the host renderer's edges) and for scenes
+with opaque surfaces; ``render.adaptive_pixels`` false turns it off.
+"""
+
+import numpy as np
+
+__all__ = ["MIN_TOLERANCE", "theta", "lattice", "refine_and_fill"]
+
+#: the loosest tolerance that traces every pixel
+MIN_TOLERANCE = 0.02
+
+
+def theta(tol):
+    """The relative disagreement between lattice neighbours above which a pixel is traced."""
+    return float(min(2.0 * tol, 0.25))
+
+
+def _extent(tiles_x0, tiles_y0, leaf, W, H):
+    """Valid width and height of each tile (cropped at the image's right and bottom edges)."""
+    return np.minimum(leaf, W - tiles_x0), np.minimum(leaf, H - tiles_y0)
+
+
+def _lattice_1d(n, leaf):
+    """(tiles, leaf) bool: the lattice coordinates of tiles n pixels wide."""
+    o = np.arange(leaf)[None, :]
+    return ((o % 2 == 0) | (o == n[:, None] - 1)) & (o < n[:, None])
+
+
+def lattice(tiles_x0, tiles_y0, leaf, W, H):
+    """(tiles, leaf * leaf) bool, row-major within each tile: the pixels traced first."""
+    w, h = _extent(tiles_x0, tiles_y0, leaf, W, H)
+    lx, ly = _lattice_1d(w, leaf), _lattice_1d(h, leaf)
+    return (ly[:, :, None] & lx[:, None, :]).reshape(len(w), -1)
+
+
+def _disagree(srcs, th, floor):
+    """Whether source values (list of (n, 5) arrays: r, g, b, T, depth) disagree."""
+    hi, lo = srcs[0], srcs[0]
+    for x in srcs[1:]:
+        hi = np.maximum(hi, x)
+        lo = np.minimum(lo, x)
+    with np.errstate(invalid="ignore"):
+        rng = hi - lo
+    bright = sum(x[:, :3].sum(axis=1) for x in srcs) * (1.0 / (3 * len(srcs)))
+    out = rng[:, :3].max(axis=1) > th * np.maximum(bright, floor)
+    out |= rng[:, 3] > th
+    fin = [np.isfinite(x[:, 4]) for x in srcs]
+    some, every = fin[0], fin[0]
+    for f in fin[1:]:
+        some, every = some | f, every & f
+    out |= some != every
+    with np.errstate(invalid="ignore"):
+        out |= every & (rng[:, 4] > (0.1 * th) * np.abs(lo[:, 4]))
+    return out
+
+
+def _mean(srcs):
+    v = sum(srcs) * (1.0 / len(srcs))
+    # depth: the mean where every source has one (mixed ones are traced), else none
+    v[:, 4] = np.where(np.isfinite(v[:, 4]), v[:, 4], np.inf)
+    return v
+
+
+def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th):
+    """From the lattice's values V ((tiles * leaf * leaf, 5), row-major within each tile: r,
+    g, b, T, depth; only lattice pixels read) -> trace, the (tiles, leaf * leaf) pixels to
+    trace as well; every other valid pixel of V is set to its neighbours' mean (in place)."""
+    nt = len(tiles_x0)
+    trace = np.zeros((nt, leaf * leaf), dtype=bool)
+    if leaf < 3 or nt == 0:
+        return trace
+    w, h = _extent(tiles_x0, tiles_y0, leaf, W, H)
+    lx, ly = _lattice_1d(w, leaf), _lattice_1d(h, leaf)
+    ox = ~lx & (np.arange(leaf)[None, :] < w[:, None])      # odd columns inside the tile
+    oy = ~ly & (np.arange(leaf)[None, :] < h[:, None])
+    # the tile's lattice brightness: the floor of the colour test's scale
+    L = lat.reshape(-1)
+    rgb = V[:, :3].sum(axis=1) * (1.0 / 3.0)
+    floor = 0.25 * np.bincount(np.repeat(np.arange(nt), leaf * leaf)[L], weights=rgb[L],
+                               minlength=nt) / np.maximum(lat.sum(axis=1), 1)
+    one, row = 1, leaf
+    for mask, offs in (
+            (ly[:, :, None] & ox[:, None, :], (-one, one)),                 # between columns
+            (oy[:, :, None] & lx[:, None, :], (-row, row)),                 # between rows
+            (oy[:, :, None] & ox[:, None, :], (-row - one, -row + one, row - one, row + one))):
+        t, y, x = np.nonzero(mask)
+        if len(t) == 0:
+            continue
+        at = (t * leaf + y) * leaf + x
+        srcs = [V[at + o] for o in offs]
+        tr = _disagree(srcs, th, floor[t])
+        trace.reshape(-1)[at[tr]] = True
+        keep = ~tr
+        V[at[keep]] = _mean([x_[keep] for x_ in srcs])
+    return trace

@@ -1,0 +1,151 @@
+"""Adaptive pixels (fclouds.adaptive): at loose tolerances a lattice of pixels is traced first and
+the others only where it disagrees.  Truths: fields whose neighbour mean is exact (affine), a
+step edge, the analytic chord of a homogeneous ellipsoid, and the same scene traced at every
+pixel."""
+
+import math
+
+import numpy as np
+import pytest
+
+from fclouds import adaptive, render_scene
+from fclouds import scene as sc
+
+from reference import look_at, trs
+from test_render import CAMERAS, alpha_of, ellipsoid, ellipsoid_chords, make_scene
+
+
+def _tiles(W, H, leaf):
+    ntx, nty = -(-W // leaf), -(-H // leaf)
+    t = np.arange(ntx * nty)
+    return (t % ntx) * leaf, (t // ntx) * leaf
+
+
+def _canvas(field, W, H, leaf):
+    """V (tiles * leaf * leaf, 5) of an image field (H, W, 5), NaN outside the image."""
+    tx0, ty0 = _tiles(W, H, leaf)
+    ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
+    px = tx0[:, None] + ox.ravel()[None, :]
+    py = ty0[:, None] + oy.ravel()[None, :]
+    ok = (px < W) & (py < H)
+    V = np.full(px.shape + (5,), np.nan)
+    V[ok] = field[py[ok], px[ok]]
+    return V.reshape(-1, 5), ok.reshape(-1), tx0, ty0, (px, py)
+
+
+@pytest.mark.parametrize("W,H", [(48, 32), (37, 21)])
+def test_affine_fields_are_filled_exactly_and_nothing_more_is_traced(W, H):
+    """The mean of a pixel's two (or four) lattice neighbours is the bilinear interpolation at
+    its position: exact for an affine field.  A gentle gradient (neighbours within theta of
+    each other) takes no extra rays, and every valid pixel ends up set, cropped tiles too."""
+    leaf = 16
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    f = np.stack([0.5 + 0.002 * x, 0.4 + 0.001 * y, 0.3 + 0.001 * (x + y),
+                  0.6 - 0.001 * x, 5.0 + 0.001 * y], axis=-1)
+    V, ok, tx0, ty0, _ = _canvas(f, W, H, leaf)
+    lat = adaptive.lattice(tx0, ty0, leaf, W, H)
+    assert 0.25 < lat.sum() / ok.sum() < 0.45
+    truth = V.copy()
+    V[~lat.reshape(-1)] = np.nan                    # only the lattice is known
+    trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, adaptive.theta(0.05))
+    assert not trace.any()
+    assert np.isfinite(V[ok]).all()
+    assert np.abs(V[ok] - truth[ok]).max() <= 1e-12
+
+
+def test_a_step_edge_is_traced_where_the_neighbours_straddle_it():
+    """An opaque half-plane (alpha 1 left of x = 10.5, colour too): every pixel whose lattice
+    neighbours straddle the edge is traced, the others are exact."""
+    W, H, leaf = 32, 16, 16
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    inside = x <= 10.5 + 0.3 * y
+    f = np.zeros((H, W, 5))
+    f[..., :3] = np.where(inside, 0.8, 0.2)[..., None]
+    f[..., 3] = np.where(inside, 0.0, 1.0)
+    f[..., 4] = np.where(inside, 7.0, np.inf)
+    V, ok, tx0, ty0, (px, py) = _canvas(f, W, H, leaf)
+    lat = adaptive.lattice(tx0, ty0, leaf, W, H).reshape(-1)
+    truth = V.copy()
+    V[~lat] = np.nan
+    trace = adaptive.refine_and_fill(V, lat.reshape(len(tx0), -1), tx0, ty0, leaf, W, H,
+                                     adaptive.theta(0.1)).reshape(-1)
+    filled = ok & ~lat & ~trace
+    assert trace.sum() > 0 and filled.sum() > 0
+    # what is filled is right, what is not is traced (no pixel of the edge interpolated)
+    assert np.array_equal(V[filled, :4], truth[filled, :4])
+    assert np.array_equal(V[filled, 4], truth[filled, 4])
+    # the traced pixels are the ones next to the edge
+    edge_x = 10.5 + 0.3 * py.reshape(-1)
+    assert np.all(np.abs(px.reshape(-1)[trace] - edge_x[trace]) < 2.5)
+
+
+def test_homogeneous_ellipsoid_with_adaptive_pixels_matches_its_chords():
+    """Analytic truth alpha = 1 - exp(-sigma chord) per pixel (ambient light, albedo 1:
+    radiance = alpha), at tolerance 0.05: within the tolerance over the image and within
+    theta / 2 at every pixel (an interpolated pixel lies between neighbours within theta of
+    each other), with fewer than half the rays of tracing every pixel (of the tiles the object is in)."""
+    sigma, tol = 1.7, 0.05
+    cam = dict(CAMERAS["perspective-outside"], width=96, height=72)
+    M = trs((0.2, -0.1, 0.3), (1, 2, 0.5), 0.7, (1.3, 0.8, 1.1))
+    scene = make_scene([ellipsoid((2, 1.5, 1), M, sigma)], cam=cam, render={"tolerance": tol})
+    chord, _ = ellipsoid_chords(scene)
+    want = -np.expm1(-sigma * chord)
+    res = render_scene(scene)
+    full = render_scene(make_scene([ellipsoid((2, 1.5, 1), M, sigma)], cam=cam,
+                                   render={"tolerance": tol, "adaptive_pixels": False}))
+    a = alpha_of(res)
+    assert (chord > 0).sum() > 1000
+    assert np.sqrt(np.mean((a - want) ** 2)) <= tol * res.rgba[..., :3].mean()
+    assert np.abs(a - want).max() <= adaptive.theta(tol) / 2
+    assert np.abs(res.rgba[..., 0].ravel() - want).max() <= adaptive.theta(tol) / 2
+    assert res.stats["rays"] < 0.5 * full.stats["rays"]
+    # off below MIN_TOLERANCE: every pixel of the busy tiles traced
+    fine = render_scene(make_scene([ellipsoid((2, 1.5, 1), M, sigma)], cam=cam,
+                                   render={"tolerance": 0.01}))
+    assert fine.stats["rays"] == full.stats["rays"]
+
+
+def test_lit_textured_cloud_stays_within_the_tolerance_of_tracing_every_pixel():
+    """The textured, sun-lit demo cumulus at 160 x 90 and tolerance 0.05: the adaptive image
+    against every pixel traced, relative RMSE (the tolerance's metric) well within the
+    tolerance; its depth pass, where both have one, within theta / 10 relative at 99 % of the
+    pixels, and a depth at the same pixels but for under 1 % (along the T = 0.5 contour)."""
+    import os
+    base = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
+    data = sc.load(os.path.join(base, "cumulus.json"))
+    data["camera"]["width"], data["camera"]["height"] = 160, 90
+    out = {}
+    for ad in (True, False):
+        data["render"].update(tolerance=0.05, adaptive_pixels=ad)
+        out[ad] = render_scene(sc.validate(data, base_dir=base), base_dir=base)
+    a, f = out[True], out[False]
+    mean = f.rgba[..., :3].astype(np.float64).mean()
+    err = np.sqrt(np.mean((a.rgba.astype(np.float64) - f.rgba) ** 2)) / mean
+    assert err <= 0.25 * 0.05
+    assert a.stats["rays"] < 0.75 * f.stats["rays"]
+    both = (a.depth < 1e9) & (f.depth < 1e9)
+    assert both.sum() > 1000
+    rel = np.abs(a.depth[both] - f.depth[both]) / f.depth[both]
+    assert np.percentile(rel, 99) <= adaptive.theta(0.05) / 10
+    assert ((a.depth < 1e9) != (f.depth < 1e9)).mean() < 0.01
+
+
+def test_an_adaptive_image_does_not_depend_on_threads_or_processes():
+    """The lattice and the decisions are per leaf tile: how tiles are batched (threads,
+    worker processes) cannot change them.  Truth: the one-thread image."""
+    obj = ellipsoid((1.0, 0.8, 0.6), trs((0.5, 0, 0.3)), 4.0, edge=0.2)
+    obj["perturbations"] = [{"center": [0.3, 0, 0.3], "radii": [0.3, 0.3, 0.3], "amplitude": -1.5}]
+    sun = {"type": "sun", "direction": [0.3, 0.2, -1.0], "irradiance": 3.0}
+    cam = dict(CAMERAS["perspective-outside"], width=80, height=60,
+               matrix_world=look_at((0.5, -5, 1.5), (0.3, 0, 0.3)))
+    imgs = []
+    for threads, par in ((1, "threads"), (2, "threads"), (2, "processes")):
+        scene = make_scene([obj], cam=cam, lights=[sun, {"type": "ambient", "color": [0.2, 0.2, 0.3]}],
+                           background=[0.3, 0.4, 0.5],
+                           render={"tolerance": 0.1, "threads": threads, "parallel": par})
+        imgs.append(render_scene(scene))
+    assert imgs[0].stats["rays"] < 0.75 * 80 * 60
+    for r in imgs[1:]:
+        assert np.abs(r.rgba - imgs[0].rgba).max() <= 1e-6
+        assert np.array_equal(r.depth < 1e9, imgs[0].depth < 1e9)
+    assert math.isfinite(float(imgs[0].rgba.sum()))
