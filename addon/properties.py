@@ -272,7 +272,8 @@ class FCLOUDS_PG_scene(bpy.types.PropertyGroup):
     adaptive_pixels: BoolProperty(
         name="Adaptive Pixels", default=True,
         description="At tolerance 0.02 or more with 1 sample per pixel, trace every second "
-                    "pixel first and the others only where their traced neighbours disagree")
+                    "pixel first and the others only where their traced neighbours disagree "
+                    "(or the base scene's depth does)")
     use_multiple_scattering: BoolProperty(
         name="Multiple Scattering", default=False,
         description="Approximate light scattered more than once (Wrenninge octaves): brighter, "

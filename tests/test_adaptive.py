@@ -149,3 +149,40 @@ def test_an_adaptive_image_does_not_depend_on_threads_or_processes():
         assert np.abs(r.rgba - imgs[0].rgba).max() <= 1e-6
         assert np.array_equal(r.depth < 1e9, imgs[0].depth < 1e9)
     assert math.isfinite(float(imgs[0].rgba.sum()))
+
+
+def test_an_occluders_edges_are_traced_however_thin():
+    """Geometry rendered elsewhere ends each ray at its depth (render_scene's occluder_depth,
+    known for every pixel before any ray): a one-pixel bar along an odd column (between lattice
+    pixels) in front of the ellipsoid and a wall cutting it from behind.  Truth: the analytic
+    chord cut at the occluder (alpha = 1 - exp(-sigma max(min(s1, s_occ) - s0, 0))); the bar's
+    pixels and the wall's first column exact (both odd columns, between lattice pixels), every pixel within theta / 2, fewer rays than every
+    pixel."""
+    from reference import pixel_rays
+    sigma, tol = 1.7, 0.1
+    W, H = 96, 72
+    cam = dict(CAMERAS["perspective-outside"], width=W, height=H)
+    scene = make_scene([ellipsoid((2, 1.5, 1), None, sigma)], cam=cam, render={"tolerance": tol})
+    chord, s0 = ellipsoid_chords(scene)
+    _, _, dpl = pixel_rays(scene["camera"])
+    occ = np.full((H, W), np.inf)
+    occ[:, 41] = 7.3                  # a bar inside the ellipsoid's front (depths 6.7 .. 9.6)
+    occ[:, 55:] = 8.0                 # a wall through its middle on the right
+    s_occ = occ.ravel() / dpl
+    inside = chord > 0
+    want = np.zeros_like(chord)
+    want[inside] = -np.expm1(-sigma * np.clip(np.minimum(s0 + chord, s_occ)[inside] - s0[inside],
+                                              0.0, None))
+    res = render_scene(scene, occluder_depth=occ)
+    full = render_scene(make_scene([ellipsoid((2, 1.5, 1), None, sigma)], cam=cam,
+                                   render={"tolerance": tol, "adaptive_pixels": False}),
+                        occluder_depth=occ)
+    a = alpha_of(res).reshape(H, W)
+    w = want.reshape(H, W)
+    cut = (np.abs(w - -np.expm1(-sigma * chord).reshape(H, W)) > 0.05)
+    assert cut[:, 41].sum() > 10 and cut[:, 55:].sum() > 100   # the occluders cut the medium
+    assert np.abs(alpha_of(full) - want).max() <= 1e-3
+    for col in (41, 55):                # odd columns: between lattice pixels, yet traced
+        assert np.abs(a[:, col] - w[:, col]).max() <= 1e-3
+    assert np.abs(a - w).max() <= adaptive.theta(tol) / 2
+    assert res.stats["rays"] < 0.6 * full.stats["rays"]

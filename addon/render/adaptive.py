@@ -21,9 +21,13 @@ errs 0.07 / 0.16 / 0.20 % (target / demo / wispy) at theta 0.05 and 0.24 / 0.34 
 0.2, tracing 51 / 70 / 92 % and 43 / 42 / 42 % of the covered pixels.
 
 What it cannot see: a feature narrower than two pixels that lies wholly between lattice pixels
-(a thread of cloud along an odd column) is lost, as it would be at half the resolution.  Off for
-several samples a pixel, for an occluder's depths (the host renderer's edges) and for scenes
-with opaque surfaces; ``render.adaptive_pixels`` false turns it off.
+(a thread of cloud along an odd column) is lost, as it would be at half the resolution.  An
+occluder's depths (the host renderer's geometry, known for every pixel before any ray) guide
+it: a pixel whose occluder depth is apart from one of its neighbours' (one has geometry and the
+other not, or theirs differ by theta / 10) is traced, so no edge of the geometry, however thin,
+is interpolated across.  Off for several samples a pixel and for scenes with opaque surfaces of
+their own (a thin one between lattice pixels would be lost); ``render.adaptive_pixels`` false
+turns it off.
 """
 
 import numpy as np
@@ -85,10 +89,22 @@ def _mean(srcs):
     return v
 
 
-def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th):
+def _apart(a, b, th):
+    """Whether known depths a, b (inf: none) differ: one has one and the other not, or
+    theirs by more than theta / 10 of the nearer."""
+    fa, fb = np.isfinite(a), np.isfinite(b)
+    with np.errstate(invalid="ignore"):
+        return (fa != fb) | (fa & fb & (np.abs(a - b) > (0.1 * th) * np.minimum(a, b)))
+
+
+def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
     """From the lattice's values V ((tiles * leaf * leaf, 5), row-major within each tile: r,
     g, b, T, depth; only lattice pixels read) -> trace, the (tiles, leaf * leaf) pixels to
-    trace as well; every other valid pixel of V is set to its neighbours' mean (in place)."""
+    trace as well; every other valid pixel of V is set to its neighbours' mean (in place).
+    guide (optional, same layout, one value a pixel known before tracing: the depth where an
+    occluder ends each ray, inf where none): a pixel whose value is apart from one of its
+    neighbours' is traced too (an occluder's edge, however thin, is never interpolated
+    across)."""
     nt = len(tiles_x0)
     trace = np.zeros((nt, leaf * leaf), dtype=bool)
     if leaf < 3 or nt == 0:
@@ -113,6 +129,9 @@ def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th):
         at = (t * leaf + y) * leaf + x
         srcs = [V[at + o] for o in offs]
         tr = _disagree(srcs, th, floor[t])
+        if guide is not None:
+            for o in offs:
+                tr |= _apart(guide[at], guide[at + o], th)
         trace.reshape(-1)[at[tr]] = True
         keep = ~tr
         V[at[keep]] = _mean([x_[keep] for x_ in srcs])

@@ -435,7 +435,7 @@ class _Renderer:
         st = self.st
         self.adaptive = adaptive.theta(st.tol) if (
             st.adaptive_pixels and st.tol >= adaptive.MIN_TOLERANCE and st.spp == 1
-            and self.occluder is None and not self.cscene.surfaces and st.leaf >= 4) else None
+            and not self.cscene.surfaces and st.leaf >= 4) else None
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
         self.stats["mode"] = "exact" if self.exact else "marched"
 
@@ -724,16 +724,20 @@ class _Renderer:
             V[at, 3] = film.T
             V[at, 4] = film.depth
         lat = adaptive.lattice(tx0, ty0, leaf, W, H)
-        put(*self._render_batch(*args, keep=lat))
-        trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, self.adaptive)
-        if trace.any():
-            put(*self._render_batch(*args, keep=trace))
-        # every valid pixel of the tiles
         ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
         px = tx0[:, None] + ox.ravel()[None, :]
         py = ty0[:, None] + oy.ravel()[None, :]
         valid = ((px < W) & (py < H)).ravel()
         pix = (py * W + px).ravel()[valid]
+        guide = None
+        if self.occluder is not None:
+            # the occluder's depth of every pixel is known before its ray: its edges guide
+            guide = np.full(len(V), np.inf)
+            guide[valid] = self.occluder[pix]
+        put(*self._render_batch(*args, keep=lat))
+        trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, self.adaptive, guide)
+        if trace.any():
+            put(*self._render_batch(*args, keep=trace))
         v = V[valid]
         return pix, v[:, :3], v[:, 3], v[:, 4]
 
