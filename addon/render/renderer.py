@@ -621,8 +621,11 @@ class _Renderer:
         owned = None
         if share is not None:
             owned = np.repeat(np.arange(nty) % share[1] == share[0], ntx)
+        # adaptive pixels trace a third of a tile's pixels and then the few between that
+        # disagree: a batch holds twice the tiles for about as many rays a round
+        rays_tile = per_tile if self.adaptive is None else max(1, per_tile // 2)
         tiles, batch_of, cuts = _batches(ntx * nty, ltile, leaf_work, per_tile,
-                                         max(1, RAYS_PER_BATCH // per_tile), parts, tile_empty,
+                                         max(1, RAYS_PER_BATCH // rays_tile), parts, tile_empty,
                                          owned)
         nb = len(cuts) - 1
         # each leaf's tile as a position in its batch's tile list (a batch's rays are its
