@@ -22,7 +22,8 @@ def _tiles(W, H, leaf):
 
 
 def _canvas(field, W, H, leaf):
-    """V (tiles * leaf * leaf, 5) of an image field (H, W, 5), NaN outside the image."""
+    """V (5, tiles * leaf * leaf), channels first, of an image field (H, W, 5), NaN outside
+    the image."""
     tx0, ty0 = _tiles(W, H, leaf)
     ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
     px = tx0[:, None] + ox.ravel()[None, :]
@@ -30,7 +31,7 @@ def _canvas(field, W, H, leaf):
     ok = (px < W) & (py < H)
     V = np.full(px.shape + (5,), np.nan)
     V[ok] = field[py[ok], px[ok]]
-    return V.reshape(-1, 5), ok.reshape(-1), tx0, ty0, (px, py)
+    return V.reshape(-1, 5).T.copy(), ok.reshape(-1), tx0, ty0, (px, py)
 
 
 @pytest.mark.parametrize("W,H", [(48, 32), (37, 21)])
@@ -46,11 +47,11 @@ def test_affine_fields_are_filled_exactly_and_nothing_more_is_traced(W, H):
     lat = adaptive.lattice(tx0, ty0, leaf, W, H)
     assert 0.25 < lat.sum() / ok.sum() < 0.45
     truth = V.copy()
-    V[~lat.reshape(-1)] = np.nan                    # only the lattice is known
+    V[:, ~lat.reshape(-1)] = np.nan                 # only the lattice is known
     trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, adaptive.theta(0.05))
     assert not trace.any()
-    assert np.isfinite(V[ok]).all()
-    assert np.abs(V[ok] - truth[ok]).max() <= 1e-12
+    assert np.isfinite(V[:, ok]).all()
+    assert np.abs(V[:, ok] - truth[:, ok]).max() <= 1e-12
 
 
 def test_a_step_edge_is_traced_where_the_neighbours_straddle_it():
@@ -66,14 +67,14 @@ def test_a_step_edge_is_traced_where_the_neighbours_straddle_it():
     V, ok, tx0, ty0, (px, py) = _canvas(f, W, H, leaf)
     lat = adaptive.lattice(tx0, ty0, leaf, W, H).reshape(-1)
     truth = V.copy()
-    V[~lat] = np.nan
+    V[:, ~lat] = np.nan
     trace = adaptive.refine_and_fill(V, lat.reshape(len(tx0), -1), tx0, ty0, leaf, W, H,
                                      adaptive.theta(0.1)).reshape(-1)
     filled = ok & ~lat & ~trace
     assert trace.sum() > 0 and filled.sum() > 0
     # what is filled is right, what is not is traced (no pixel of the edge interpolated)
-    assert np.array_equal(V[filled, :4], truth[filled, :4])
-    assert np.array_equal(V[filled, 4], truth[filled, 4])
+    assert np.array_equal(V[:4, filled], truth[:4, filled])
+    assert np.array_equal(V[4, filled], truth[4, filled])
     # the traced pixels are the ones next to the edge
     edge_x = 10.5 + 0.3 * py.reshape(-1)
     assert np.all(np.abs(px.reshape(-1)[trace] - edge_x[trace]) < 2.5)

@@ -62,30 +62,31 @@ def lattice(tiles_x0, tiles_y0, leaf, W, H):
 
 
 def _disagree(srcs, th, floor):
-    """Whether source values (list of (n, 5) arrays: r, g, b, T, depth) disagree."""
+    """Whether source values (list of (5, n) arrays, channels first: r, g, b, T, depth)
+    disagree."""
     hi, lo = srcs[0], srcs[0]
     for x in srcs[1:]:
         hi = np.maximum(hi, x)
         lo = np.minimum(lo, x)
     with np.errstate(invalid="ignore"):
         rng = hi - lo
-    bright = sum(x[:, :3].sum(axis=1) for x in srcs) * (1.0 / (3 * len(srcs)))
-    out = rng[:, :3].max(axis=1) > th * np.maximum(bright, floor)
-    out |= rng[:, 3] > th
-    fin = [np.isfinite(x[:, 4]) for x in srcs]
+    bright = sum(x[0] + x[1] + x[2] for x in srcs) * (1.0 / (3 * len(srcs)))
+    out = np.maximum(np.maximum(rng[0], rng[1]), rng[2]) > th * np.maximum(bright, floor)
+    out |= rng[3] > th
+    fin = [np.isfinite(x[4]) for x in srcs]
     some, every = fin[0], fin[0]
     for f in fin[1:]:
         some, every = some | f, every & f
     out |= some != every
     with np.errstate(invalid="ignore"):
-        out |= every & (rng[:, 4] > (0.1 * th) * np.abs(lo[:, 4]))
+        out |= every & (rng[4] > (0.1 * th) * np.abs(lo[4]))
     return out
 
 
 def _mean(srcs):
     v = sum(srcs) * (1.0 / len(srcs))
     # depth: the mean where every source has one (mixed ones are traced), else none
-    v[:, 4] = np.where(np.isfinite(v[:, 4]), v[:, 4], np.inf)
+    v[4] = np.where(np.isfinite(v[4]), v[4], np.inf)
     return v
 
 
@@ -98,8 +99,8 @@ def _apart(a, b, th):
 
 
 def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
-    """From the lattice's values V ((tiles * leaf * leaf, 5), row-major within each tile: r,
-    g, b, T, depth; only lattice pixels read) -> trace, the (tiles, leaf * leaf) pixels to
+    """From the lattice's values V ((5, tiles * leaf * leaf), channels first: r, g, b, T,
+    depth; pixels row-major within each tile; only lattice pixels read) -> trace, the (tiles, leaf * leaf) pixels to
     trace as well; every other valid pixel of V is set to its neighbours' mean (in place).
     guide (optional, same layout, one value a pixel known before tracing: the depth where an
     occluder ends each ray, inf where none): a pixel whose value is apart from one of its
@@ -115,9 +116,10 @@ def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
     oy = ~ly & (np.arange(leaf)[None, :] < h[:, None])
     # the tile's lattice brightness: the floor of the colour test's scale
     L = lat.reshape(-1)
-    rgb = V[:, :3].sum(axis=1) * (1.0 / 3.0)
-    floor = 0.25 * np.bincount(np.repeat(np.arange(nt), leaf * leaf)[L], weights=rgb[L],
-                               minlength=nt) / np.maximum(lat.sum(axis=1), 1)
+    li = np.flatnonzero(L)
+    rgb = (V[0, li] + V[1, li] + V[2, li]) * (1.0 / 3.0)
+    floor = 0.25 * np.bincount(li // (leaf * leaf), weights=rgb, minlength=nt) \
+        / np.maximum(lat.sum(axis=1), 1)
     one, row = 1, leaf
     for mask, offs in (
             (ly[:, :, None] & ox[:, None, :], (-one, one)),                 # between columns
@@ -127,12 +129,12 @@ def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
         if len(t) == 0:
             continue
         at = (t * leaf + y) * leaf + x
-        srcs = [V[at + o] for o in offs]
+        srcs = [V[:, at + o] for o in offs]
         tr = _disagree(srcs, th, floor[t])
         if guide is not None:
             for o in offs:
                 tr |= _apart(guide[at], guide[at + o], th)
         trace.reshape(-1)[at[tr]] = True
         keep = ~tr
-        V[at[keep]] = _mean([x_[keep] for x_ in srcs])
+        V[:, at[keep]] = _mean([x_[:, keep] for x_ in srcs])
     return trace

@@ -717,15 +717,15 @@ class _Renderer:
         tx0 = (b_tiles % ntx) * leaf
         ty0 = (b_tiles // ntx) * leaf
         nt = len(b_tiles)
-        V = np.zeros((nt * leaf * leaf, 5))
+        V = np.zeros((5, nt * leaf * leaf))             # r, g, b, T, depth
 
         def put(film, pix):
             px, py = pix % W, pix // W
             slot = np.searchsorted(b_tiles, (py // leaf) * ntx + px // leaf)
             at = slot * (leaf * leaf) + (py % leaf) * leaf + px % leaf
-            V[at, :3] = film.rgb
-            V[at, 3] = film.T
-            V[at, 4] = film.depth
+            V[:3, at] = film.rgb.T
+            V[3, at] = film.T
+            V[4, at] = film.depth
         lat = adaptive.lattice(tx0, ty0, leaf, W, H)
         ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
         px = tx0[:, None] + ox.ravel()[None, :]
@@ -735,14 +735,14 @@ class _Renderer:
         guide = None
         if self.occluder is not None:
             # the occluder's depth of every pixel is known before its ray: its edges guide
-            guide = np.full(len(V), np.inf)
+            guide = np.full(V.shape[1], np.inf)
             guide[valid] = self.occluder[pix]
         put(*self._render_batch(*args, keep=lat))
         trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, self.adaptive, guide)
         if trace.any():
             put(*self._render_batch(*args, keep=trace))
-        v = V[valid]
-        return pix, v[:, :3], v[:, 3], v[:, 4]
+        v = V[:, valid]
+        return pix, v[:3].T, v[3], v[4]
 
     def _render_batch(self, b_tiles, bleaves, ntx, offsets, pair_order, pstart, keep=None):
         """The rays of one batch of tiles through surfaces, volumes, atmosphere, background
