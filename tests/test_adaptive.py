@@ -42,7 +42,7 @@ def test_affine_fields_are_filled_exactly_and_nothing_more_is_traced(W, H):
     leaf = 16
     y, x = np.mgrid[0:H, 0:W].astype(np.float64)
     f = np.stack([0.5 + 0.002 * x, 0.4 + 0.001 * y, 0.3 + 0.001 * (x + y),
-                  0.6 - 0.001 * x, 5.0 + 0.001 * y], axis=-1)
+                  0.45 - 0.001 * x, 5.0 + 0.001 * y], axis=-1)   # T < 0.5: a depth
     V, ok, tx0, ty0, _ = _canvas(f, W, H, leaf)
     lat = adaptive.lattice(tx0, ty0, leaf, W, H)
     assert 0.25 < lat.sum() / ok.sum() < 0.45
@@ -78,6 +78,33 @@ def test_a_step_edge_is_traced_where_the_neighbours_straddle_it():
     # the traced pixels are the ones next to the edge
     edge_x = 10.5 + 0.3 * py.reshape(-1)
     assert np.all(np.abs(px.reshape(-1)[trace] - edge_x[trace]) < 2.5)
+
+
+def test_a_filled_pixel_has_a_depth_where_its_transmittance_is_below_half():
+    """The depth pass is where a ray's T falls to 0.5 (none where it never does).  Across a
+    gentle contour of T = 0.5 the lattice neighbours of a pixel may have a depth or not; the
+    pixel is not traced for that (its colour and alpha interpolate fine), and gets a depth
+    exactly where its interpolated T is below 0.5: the mean of its neighbours' that have one."""
+    W, H, leaf = 32, 32, 16
+    y, x = np.mgrid[0:H, 0:W].astype(np.float64)
+    T = 0.5 + 0.004 * (x - 10.3) + 0.002 * (y - 7.7)
+    f = np.zeros((H, W, 5))
+    f[..., :3] = 0.5
+    f[..., 3] = T
+    f[..., 4] = np.where(T < 0.5, 5.0 + 0.001 * x, np.inf)
+    V, ok, tx0, ty0, _ = _canvas(f, W, H, leaf)
+    lat = adaptive.lattice(tx0, ty0, leaf, W, H)
+    truth = V.copy()
+    V[:, ~lat.reshape(-1)] = np.nan
+    trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, adaptive.theta(0.1))
+    assert not trace.any()
+    filled = ok & ~lat.reshape(-1)
+    mixed = filled & (np.isfinite(truth[4]) != np.isfinite(V[4]))
+    assert np.array_equal(np.isfinite(V[4, filled]), V[3, filled] < 0.5)
+    # only pixels right at the contour can fall on the other side of it
+    assert np.all(np.abs(truth[3, mixed] - 0.5) < 0.01)
+    has = filled & np.isfinite(V[4]) & np.isfinite(truth[4])
+    assert has.sum() > 50 and np.abs(V[4, has] - truth[4, has]).max() <= 0.0011
 
 
 def test_homogeneous_ellipsoid_with_adaptive_pixels_matches_its_chords():

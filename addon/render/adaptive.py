@@ -12,10 +12,13 @@ disagree by more than ``theta(tolerance)`` (2 x the tolerance, at most 0.25):
   brightness of the tile's lattice, so the dark sky over a dim cloud is not held to a
   relative bound of its own);
 * in alpha (1 - T), by more than theta;
-* in depth, where some of them have one and some not (the pass's T = 0.5 contour runs between
-  them), or where theirs differ by more than theta / 10 of the nearest.
+* in depth, where all of them have one (the pass is where a ray's T falls to 0.5) and theirs
+  differ by more than theta / 10 of the nearest (a shell's front against its back).
 
-Elsewhere it takes its neighbours' mean (the bilinear interpolation at its position).  On the
+Elsewhere it takes its neighbours' mean (the bilinear interpolation at its position), and a
+depth where that mean's T is below 0.5: the mean of the neighbours' that have one (where T
+hovers about 0.5, as over a thin shell, the neighbours straddle the contour without their
+colour or alpha disagreeing; tracing those pixels was half of the wispy shell's second round).  On the
 benchmark's reference images (bench/: the converged 320 x 180 images) this interpolation alone
 errs 0.07 / 0.16 / 0.20 % (target / demo / wispy) at theta 0.05 and 0.24 / 0.34 / 0.58 % at
 0.2, tracing 51 / 70 / 92 % and 43 / 42 / 42 % of the covered pixels.
@@ -73,20 +76,26 @@ def _disagree(srcs, th, floor):
     bright = sum(x[0] + x[1] + x[2] for x in srcs) * (1.0 / (3 * len(srcs)))
     out = np.maximum(np.maximum(rng[0], rng[1]), rng[2]) > th * np.maximum(bright, floor)
     out |= rng[3] > th
-    fin = [np.isfinite(x[4]) for x in srcs]
-    some, every = fin[0], fin[0]
-    for f in fin[1:]:
-        some, every = some | f, every & f
-    out |= some != every
+    every = np.isfinite(srcs[0][4])
+    for x in srcs[1:]:
+        every &= np.isfinite(x[4])
     with np.errstate(invalid="ignore"):
         out |= every & (rng[4] > (0.1 * th) * np.abs(lo[4]))
     return out
 
 
 def _mean(srcs):
+    """The sources' mean; its depth, as the depth pass is defined (where T falls to 0.5), only
+    where its T is below 0.5: the mean of the sources' that have one."""
     v = sum(srcs) * (1.0 / len(srcs))
-    # depth: the mean where every source has one (mixed ones are traced), else none
-    v[4] = np.where(np.isfinite(v[4]), v[4], np.inf)
+    d = np.zeros_like(v[4])
+    n = np.zeros_like(v[4])
+    for x in srcs:
+        f = np.isfinite(x[4])
+        d += np.where(f, x[4], 0.0)
+        n += f
+    with np.errstate(invalid="ignore", divide="ignore"):
+        v[4] = np.where((v[3] < 0.5) & (n > 0), d / n, np.inf)
     return v
 
 
