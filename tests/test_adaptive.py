@@ -136,8 +136,8 @@ def test_homogeneous_ellipsoid_with_adaptive_pixels_matches_its_chords():
 def test_lit_textured_cloud_stays_within_the_tolerance_of_tracing_every_pixel():
     """The textured, sun-lit demo cumulus at 160 x 90 and tolerance 0.05: the adaptive image
     against every pixel traced, relative RMSE (the tolerance's metric) well within the
-    tolerance; its depth pass, where both have one, within theta / 10 relative at 99 % of the
-    pixels, and a depth at the same pixels but for under 1 % (along the T = 0.5 contour)."""
+    tolerance; its depth pass, where both have one, within theta / 4 relative at 99 % of the
+    pixels and theta / 2 at all, and a depth at the same pixels but for under 1 % (along the T = 0.5 contour)."""
     import os
     base = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
     data = sc.load(os.path.join(base, "cumulus.json"))
@@ -154,7 +154,9 @@ def test_lit_textured_cloud_stays_within_the_tolerance_of_tracing_every_pixel():
     both = (a.depth < 1e9) & (f.depth < 1e9)
     assert both.sum() > 1000
     rel = np.abs(a.depth[both] - f.depth[both]) / f.depth[both]
-    assert np.percentile(rel, 99) <= adaptive.theta(0.05) / 10
+    # a depth is interpolated between neighbours within theta / 2 of each other (relative)
+    assert np.percentile(rel, 99) <= adaptive.theta(0.05) / 4
+    assert rel.max() <= adaptive.theta(0.05) / 2
     assert ((a.depth < 1e9) != (f.depth < 1e9)).mean() < 0.01
 
 

@@ -13,7 +13,9 @@ disagree by more than ``theta(tolerance)`` (2 x the tolerance, at most 0.25):
   relative bound of its own);
 * in alpha (1 - T), by more than theta;
 * in depth, where all of them have one (the pass is where a ray's T falls to 0.5) and theirs
-  differ by more than theta / 10 of the nearest (a shell's front against its back).
+  differ by more than theta / 2 of the nearest (a shell's front against its back; at theta / 10
+  the smooth depth gradients of surfaces seen edge-on made two thirds of the wispy shell's
+  second round).
 
 Elsewhere it takes its neighbours' mean (the bilinear interpolation at its position), and a
 depth where that mean's T is below 0.5: the mean of the neighbours' that have one (where T
@@ -80,7 +82,7 @@ def _disagree(srcs, th, floor):
     for x in srcs[1:]:
         every &= np.isfinite(x[4])
     with np.errstate(invalid="ignore"):
-        out |= every & (rng[4] > (0.1 * th) * np.abs(lo[4]))
+        out |= every & (rng[4] > (0.5 * th) * np.abs(lo[4]))
     return out
 
 
