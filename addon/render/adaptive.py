@@ -111,8 +111,9 @@ def _apart(a, b, th):
 
 def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
     """From the lattice's values V ((5, tiles * leaf * leaf), channels first: r, g, b, T,
-    depth; pixels row-major within each tile; only lattice pixels read) -> trace, the (tiles, leaf * leaf) pixels to
-    trace as well; every other valid pixel of V is set to its neighbours' mean (in place).
+    depth; pixels row-major within each tile; only lattice pixels read) -> trace, the
+    (tiles, leaf * leaf) pixels to trace as well; every other valid pixel of V is set to its
+    neighbours' mean (in place).
     guide (optional, same layout, one value a pixel known before tracing: the depth where an
     occluder ends each ray, inf where none): a pixel whose value is apart from one of its
     neighbours' is traced too (an occluder's edge, however thin, is never interpolated

@@ -247,17 +247,22 @@ def _medium_span(objs):
     return span
 
 
+def _tile_pixels(tiles_x0, tiles_y0, leaf, W, H):
+    """(px, py, valid) (tiles, leaf * leaf): every pixel of each leaf tile, row-major within
+    the tile, and whether it lies in the image (tiles are cropped at its right and bottom)."""
+    ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
+    px = tiles_x0[:, None] + ox.ravel()[None, :]
+    py = tiles_y0[:, None] + oy.ravel()[None, :]
+    return px, py, (px < W) & (py < H)
+
+
 def _tile_rays(camera, tiles_x0, tiles_y0, leaf, spp, offsets, keep=None):
     """Rays of a list of leaf tiles: for each tile its pixels (cropped) x samples; keep
     (optional, (tiles, leaf * leaf) bool, row-major within the tile): only those pixels.
 
     Returns ray arrays and, per tile, the start and count of its rays."""
     W, H = camera.width, camera.height
-    ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
-    ox, oy = ox.ravel(), oy.ravel()
-    px = tiles_x0[:, None] + ox[None, :]
-    py = tiles_y0[:, None] + oy[None, :]
-    valid = (px < W) & (py < H)
+    px, py, valid = _tile_pixels(tiles_x0, tiles_y0, leaf, W, H)
     if keep is not None:
         valid &= keep
     count = valid.sum(axis=1) * spp
@@ -727,10 +732,8 @@ class _Renderer:
             V[3, at] = film.T
             V[4, at] = film.depth
         lat = adaptive.lattice(tx0, ty0, leaf, W, H)
-        ox, oy = np.meshgrid(np.arange(leaf), np.arange(leaf))
-        px = tx0[:, None] + ox.ravel()[None, :]
-        py = ty0[:, None] + oy.ravel()[None, :]
-        valid = ((px < W) & (py < H)).ravel()
+        px, py, valid = _tile_pixels(tx0, ty0, leaf, W, H)
+        valid = valid.ravel()
         pix = (py * W + px).ravel()[valid]
         guide = None
         if self.occluder is not None:
