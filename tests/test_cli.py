@@ -131,3 +131,22 @@ def test_stats_say_when_a_dim_image_is_rendered_at_a_finer_tolerance(tmp_path):
     assert len(line) == 1 and "tolerance 0.01 " in line[0]
     used = float(line[0].rsplit("rendered at ", 1)[1])
     assert used < 0.01
+
+
+def test_adaptive_pixels_from_the_command_line(tmp_path):
+    """--adaptive-pixels off traces every pixel (--stats counts the rays); on (the default at
+    tolerance 0.1) traces fewer, for an image within the tolerance of the other."""
+    scene = small_scene(tmp_path / "s.json")
+    rays, imgs = {}, {}
+    for flag in ("on", "off"):
+        out = tmp_path / f"{flag}.exr"
+        r = run("render", scene, "-o", out, "--tolerance", "0.1", "--adaptive-pixels", flag,
+                "--stats")
+        assert r.returncode == 0, r.stderr
+        rays[flag] = int(r.stdout.split("rays ")[1].split(",")[0])
+        imgs[flag] = np.stack([image_io.read_exr(out)[c] for c in "RGBA"], axis=-1)
+    assert rays["on"] < 0.75 * rays["off"]
+    mean = imgs["off"][..., :3].mean()
+    assert np.sqrt(np.mean((imgs["on"] - imgs["off"]) ** 2)) / mean <= 0.1
+    r = run("render", scene, "-o", tmp_path / "x.png", "--adaptive-pixels", "maybe")
+    assert r.returncode == 2 and "--adaptive-pixels" in r.stderr

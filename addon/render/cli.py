@@ -65,6 +65,8 @@ def cmd_render(args):
         data.setdefault("render", {})["threads"] = args.threads
     if args.parallel is not None and isinstance(data, dict):
         data.setdefault("render", {})["parallel"] = args.parallel
+    if args.adaptive_pixels is not None and isinstance(data, dict):
+        data.setdefault("render", {})["adaptive_pixels"] = args.adaptive_pixels == "on"
     base_dir = Path(args.scene).resolve().parent
     scene = sc.validate(data, base_dir=base_dir)
     result = render_scene(scene, base_dir=base_dir, progress=_progress_printer(sys.stderr))
@@ -140,6 +142,9 @@ def build_parser():
     r.add_argument("--parallel", choices=["auto", "threads", "processes"],
                    help="override render.parallel (processes: worker processes, faster than "
                    "threads; see docs/scene-format.md)")
+    r.add_argument("--adaptive-pixels", choices=["on", "off"],
+                   help="override render.adaptive_pixels (on: at tolerance 0.02 or more, every "
+                   "second pixel first and the others where their neighbours disagree)")
     r.add_argument("--stats", action="store_true", help="print timing and subdivision figures")
     r.set_defaults(func=cmd_render)
     v = sub.add_parser("validate", help="check a scene description and print every problem")
