@@ -1,7 +1,7 @@
 """Adaptive pixels (fclouds.adaptive): at loose tolerances a lattice of pixels is traced first and
 the others only where it disagrees.  Truths: fields whose neighbour mean is exact (affine), a
-step edge, the analytic chord of a homogeneous ellipsoid, and the same scene traced at every
-pixel."""
+step edge, a T = 0.5 contour, the analytic chord of a homogeneous ellipsoid (with and without an
+occluder cutting it), and the same scene traced at every pixel."""
 
 import math
 
@@ -111,7 +111,8 @@ def test_homogeneous_ellipsoid_with_adaptive_pixels_matches_its_chords():
     """Analytic truth alpha = 1 - exp(-sigma chord) per pixel (ambient light, albedo 1:
     radiance = alpha), at tolerance 0.05: within the tolerance over the image and within
     theta / 2 at every pixel (an interpolated pixel lies between neighbours within theta of
-    each other), with fewer than half the rays of tracing every pixel (of the tiles the object is in)."""
+    each other), with fewer than half the rays of tracing every pixel (of the tiles the object
+    is in)."""
     sigma, tol = 1.7, 0.05
     cam = dict(CAMERAS["perspective-outside"], width=96, height=72)
     M = trs((0.2, -0.1, 0.3), (1, 2, 0.5), 0.7, (1.3, 0.8, 1.1))
@@ -137,7 +138,8 @@ def test_lit_textured_cloud_stays_within_the_tolerance_of_tracing_every_pixel():
     """The textured, sun-lit demo cumulus at 160 x 90 and tolerance 0.05: the adaptive image
     against every pixel traced, relative RMSE (the tolerance's metric) well within the
     tolerance; its depth pass, where both have one, within theta / 4 relative at 99 % of the
-    pixels and theta / 2 at all, and a depth at the same pixels but for under 1 % (along the T = 0.5 contour)."""
+    pixels and theta / 2 at all, and a depth at the same pixels but for under 1 % (along the
+    T = 0.5 contour)."""
     import os
     base = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
     data = sc.load(os.path.join(base, "cumulus.json"))
@@ -170,7 +172,8 @@ def test_an_adaptive_image_does_not_depend_on_threads_or_processes():
                matrix_world=look_at((0.5, -5, 1.5), (0.3, 0, 0.3)))
     imgs = []
     for threads, par in ((1, "threads"), (2, "threads"), (2, "processes")):
-        scene = make_scene([obj], cam=cam, lights=[sun, {"type": "ambient", "color": [0.2, 0.2, 0.3]}],
+        scene = make_scene([obj], cam=cam,
+                           lights=[sun, {"type": "ambient", "color": [0.2, 0.2, 0.3]}],
                            background=[0.3, 0.4, 0.5],
                            render={"tolerance": 0.1, "threads": threads, "parallel": par})
         imgs.append(render_scene(scene))
@@ -186,8 +189,8 @@ def test_an_occluders_edges_are_traced_however_thin():
     known for every pixel before any ray): a one-pixel bar along an odd column (between lattice
     pixels) in front of the ellipsoid and a wall cutting it from behind.  Truth: the analytic
     chord cut at the occluder (alpha = 1 - exp(-sigma max(min(s1, s_occ) - s0, 0))); the bar's
-    pixels and the wall's first column exact (both odd columns, between lattice pixels), every pixel within theta / 2, fewer rays than every
-    pixel."""
+    pixels and the wall's first column exact (both odd columns, between lattice pixels), every
+    pixel within theta / 2, fewer rays than every pixel."""
     from reference import pixel_rays
     sigma, tol = 1.7, 0.1
     W, H = 96, 72

@@ -20,10 +20,11 @@ disagree by more than ``theta(tolerance)`` (2 x the tolerance, at most 0.25):
 Elsewhere it takes its neighbours' mean (the bilinear interpolation at its position), and a
 depth where that mean's T is below 0.5: the mean of the neighbours' that have one (where T
 hovers about 0.5, as over a thin shell, the neighbours straddle the contour without their
-colour or alpha disagreeing; tracing those pixels was half of the wispy shell's second round).  On the
-benchmark's reference images (bench/: the converged 320 x 180 images) this interpolation alone
-errs 0.07 / 0.16 / 0.20 % (target / demo / wispy) at theta 0.05 and 0.24 / 0.34 / 0.58 % at
-0.2, tracing 51 / 70 / 92 % and 43 / 42 / 42 % of the covered pixels.
+colour or alpha disagreeing; tracing those pixels was half of the wispy shell's second round).
+On the benchmark's reference images (bench/: the converged 320 x 180 images) this interpolation
+alone errs 0.07 / 0.16 / 0.20 % (target / demo / wispy) at theta 0.05 and 0.24 / 0.34 / 0.58 %
+at 0.2, tracing 51 / 70 / 92 % and 43 / 42 / 42 % of the covered pixels (colour and alpha
+tests).
 
 What it cannot see: a feature narrower than two pixels that lies wholly between lattice pixels
 (a thread of cloud along an odd column) is lost, as it would be at half the resolution.  An
