@@ -219,3 +219,29 @@ def test_an_occluders_edges_are_traced_however_thin():
         assert np.abs(a[:, col] - w[:, col]).max() <= 1e-3
     assert np.abs(a - w).max() <= adaptive.theta(tol) / 2
     assert res.stats["rays"] < 0.6 * full.stats["rays"]
+
+
+@pytest.mark.parametrize("size", [(7, 3), (3, 7), (96, 72)])
+def test_a_feature_smaller_than_the_lattice_is_traced(size):
+    """A cloud a few pixels across (the whole cloud of a 7 x 3 thumbnail; a small second cloud
+    beside a large one) could lie wholly between lattice pixels and vanish; the tiles its box
+    covers trace every pixel (adaptive.small_feature_tiles).  Truth: the analytic chords of the
+    homogeneous ellipsoids (ambient light, hard edges: alpha = 1 - exp(-sigma chord)), every
+    pixel within 1e-3 at tolerance 0.1 (it erred 0.99 on the thumbnail without)."""
+    W, H = size
+    sigma = 3.0
+    cam = dict(CAMERAS["perspective-outside"], width=W, height=H)
+    small = ellipsoid((0.12, 0.12, 0.12), trs((2.4, 0.0, 1.3)), sigma)
+    objs = [ellipsoid((2, 1.5, 1), None, sigma)] + ([small] if W > 10 else [])
+    scene = make_scene(objs, cam=cam, render={"tolerance": 0.1})
+    res = render_scene(scene)
+    want = -np.expm1(-sigma * sum(ellipsoid_chords(scene, k)[0] for k in range(len(objs))))
+    a = alpha_of(res)
+    if W > 10:
+        ch, _ = ellipsoid_chords(scene, 1)
+        assert 3 <= (ch > 0).sum() <= 40                 # the small cloud: a few pixels
+        assert np.abs(a - want)[ch > 0].max() <= 1e-3
+        assert res.stats["rays"] < 0.75 * W * H          # the large one still interpolated
+    else:
+        assert (want > 0.5).sum() >= 3
+        assert np.abs(a - want).max() <= 1e-3

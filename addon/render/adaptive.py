@@ -27,7 +27,12 @@ at 0.2, tracing 51 / 70 / 92 % and 43 / 42 / 42 % of the covered pixels (colour 
 tests).
 
 What it cannot see: a feature narrower than two pixels that lies wholly between lattice pixels
-(a thread of cloud along an odd column) is lost, as it would be at half the resolution.  An
+(a thread of cloud along an odd column) is lost, as it would be at half the resolution.  Where
+the scene's own structure is that small -- an object's box or a perturbation's support box
+less than ``SMALL_FEATURE_PX`` (8) pixels wide or tall on screen: a thumbnail's whole cloud, a
+far cloud's bulges -- the tiles it covers trace every pixel (``small_feature_tiles``; a 7 x 3
+thumbnail lost its cloud without).  What stays at risk is finer detail inside larger
+structures: texture cells, the thin rim of a shell seen edge-on.  An
 occluder's depths (the host renderer's geometry, known for every pixel before any ray) guide
 it: a pixel whose occluder depth is apart from one of its neighbours' (one has geometry and the
 other not, or theirs differ by theta / 10) is traced, so no edge of the geometry, however thin,
@@ -38,10 +43,14 @@ turns it off.
 
 import numpy as np
 
-__all__ = ["MIN_TOLERANCE", "theta", "lattice", "refine_and_fill"]
+__all__ = ["MIN_TOLERANCE", "SMALL_FEATURE_PX", "theta", "lattice", "refine_and_fill",
+           "small_feature_tiles"]
 
 #: the loosest tolerance that traces every pixel
 MIN_TOLERANCE = 0.02
+#: an object or perturbation support whose screen box is narrower than this (pixels) could fall
+#: between lattice pixels: the tiles it covers trace every pixel
+SMALL_FEATURE_PX = 8.0
 
 
 def theta(tol):
@@ -65,6 +74,49 @@ def lattice(tiles_x0, tiles_y0, leaf, W, H):
     w, h = _extent(tiles_x0, tiles_y0, leaf, W, H)
     lx, ly = _lattice_1d(w, leaf), _lattice_1d(h, leaf)
     return (ly[:, :, None] & lx[:, None, :]).reshape(len(w), -1)
+
+
+def _corners(lo, hi):
+    """(n, 8, 3) corners of boxes lo, hi (n, 3)."""
+    sel = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=bool)
+    return np.where(sel[None], hi[:, None, :], lo[:, None, :])
+
+
+def small_feature_tiles(camera, objects, leaf, ntx, nty):
+    """(nty * ntx,) bool: the leaf tiles a small feature covers -- an object's box or one of its
+    perturbations' support boxes (bulges and dents: a bump or a hole) whose screen box is less
+    than SMALL_FEATURE_PX wide or tall.  Whatever the image's colour says, such a feature could
+    lie wholly between lattice pixels (at a thumbnail's size, the whole cloud), so those tiles
+    trace every pixel.  Boxes reaching behind the camera are not small."""
+    out = np.zeros((nty, ntx), dtype=bool)
+    for o in objects:
+        lo, hi = [np.asarray(o.box[0], float)], [np.asarray(o.box[1], float)]
+        if o.npert:
+            slo, shi, bounded = o._support_boxes()
+            lo.append(slo[bounded])
+            hi.append(shi[bounded])
+        lo, hi = np.vstack(lo), np.vstack(hi)
+        ok = np.all(np.isfinite(lo) & np.isfinite(hi) & (hi >= lo), axis=1)
+        if o.bounds is not None:              # a feature only shows inside the clip box
+            lo, hi = np.maximum(lo, o.bounds[0]), np.minimum(hi, o.bounds[1])
+            ok &= np.all(hi >= lo, axis=1)
+        lo, hi = lo[ok], hi[ok]
+        if len(lo) == 0:
+            continue
+        c = _corners(lo, hi).reshape(-1, 3) @ o.M[:3, :3].T + o.M[:3, 3]
+        x, y, t = camera.project(c)
+        x, y, t = (a.reshape(-1, 8) for a in (x, y, t))
+        front = np.all(t > 0, axis=1) & np.all(np.isfinite(x) & np.isfinite(y), axis=1)
+        x0, x1, y0, y1 = x.min(1), x.max(1), y.min(1), y.max(1)
+        small = front & ((x1 - x0 < SMALL_FEATURE_PX) | (y1 - y0 < SMALL_FEATURE_PX)) \
+            & (x1 >= 0) & (y1 >= 0) & (x0 <= ntx * leaf) & (y0 <= nty * leaf)
+        for i in np.nonzero(small)[0]:
+            tx0, tx1 = (np.clip(np.floor(np.array([x0[i], x1[i]]) / leaf), 0, ntx - 1)
+                        .astype(np.int64))
+            ty0, ty1 = (np.clip(np.floor(np.array([y0[i], y1[i]]) / leaf), 0, nty - 1)
+                        .astype(np.int64))
+            out[ty0:ty1 + 1, tx0:tx1 + 1] = True
+    return out.reshape(-1)
 
 
 def _disagree(srcs, th, floor):
@@ -110,7 +162,7 @@ def _apart(a, b, th):
         return (fa != fb) | (fa & fb & (np.abs(a - b) > (0.1 * th) * np.minimum(a, b)))
 
 
-def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
+def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None, full=None):
     """From the lattice's values V ((5, tiles * leaf * leaf), channels first: r, g, b, T,
     depth; pixels row-major within each tile; only lattice pixels read) -> trace, the
     (tiles, leaf * leaf) pixels to trace as well; every other valid pixel of V is set to its
@@ -118,7 +170,8 @@ def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
     guide (optional, same layout, one value a pixel known before tracing: the depth where an
     occluder ends each ray, inf where none): a pixel whose value is apart from one of its
     neighbours' is traced too (an occluder's edge, however thin, is never interpolated
-    across)."""
+    across).  full (optional, (tiles,) bool): tiles whose every pixel is traced already
+    (small_feature_tiles): left as they are."""
     nt = len(tiles_x0)
     trace = np.zeros((nt, leaf * leaf), dtype=bool)
     if leaf < 3 or nt == 0:
@@ -127,6 +180,9 @@ def refine_and_fill(V, lat, tiles_x0, tiles_y0, leaf, W, H, th, guide=None):
     lx, ly = _lattice_1d(w, leaf), _lattice_1d(h, leaf)
     ox = ~lx & (np.arange(leaf)[None, :] < w[:, None])      # odd columns inside the tile
     oy = ~ly & (np.arange(leaf)[None, :] < h[:, None])
+    if full is not None:
+        ox &= ~full[:, None]
+        oy &= ~full[:, None]
     # the tile's lattice brightness: the floor of the colour test's scale
     L = lat.reshape(-1)
     li = np.flatnonzero(L)

@@ -627,8 +627,11 @@ class _Renderer:
         if share is not None:
             owned = np.repeat(np.arange(nty) % share[1] == share[0], ntx)
         # adaptive pixels trace a third of a tile's pixels and then the few between that
-        # disagree: a batch holds twice the tiles for about as many rays a round
+        # disagree: a batch holds twice the tiles for about as many rays a round; tiles that
+        # small features cover trace every pixel
         rays_tile = per_tile if self.adaptive is None else max(1, per_tile // 2)
+        self.small_tiles = None if self.adaptive is None else \
+            adaptive.small_feature_tiles(cam, self.cscene.objects, leaf, ntx, nty)
         tiles, batch_of, cuts = _batches(ntx * nty, ltile, leaf_work, per_tile,
                                          max(1, RAYS_PER_BATCH // rays_tile), parts, tile_empty,
                                          owned)
@@ -733,6 +736,8 @@ class _Renderer:
             V[4, at] = film.depth
         lat = adaptive.lattice(tx0, ty0, leaf, W, H)
         px, py, valid = _tile_pixels(tx0, ty0, leaf, W, H)
+        full = self.small_tiles[b_tiles]
+        lat[full] = valid[full]
         valid = valid.ravel()
         pix = (py * W + px).ravel()[valid]
         guide = None
@@ -741,7 +746,8 @@ class _Renderer:
             guide = np.full(V.shape[1], np.inf)
             guide[valid] = self.occluder[pix]
         put(*self._render_batch(*args, keep=lat))
-        trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, self.adaptive, guide)
+        trace = adaptive.refine_and_fill(V, lat, tx0, ty0, leaf, W, H, self.adaptive, guide,
+                                         full)
         if trace.any():
             put(*self._render_batch(*args, keep=trace))
         v = V[:, valid]
