@@ -110,12 +110,16 @@ def small_feature_tiles(camera, objects, leaf, ntx, nty):
         x0, x1, y0, y1 = x.min(1), x.max(1), y.min(1), y.max(1)
         small = front & ((x1 - x0 < SMALL_FEATURE_PX) | (y1 - y0 < SMALL_FEATURE_PX)) \
             & (x1 >= 0) & (y1 >= 0) & (x0 <= ntx * leaf) & (y0 <= nty * leaf)
-        for i in np.nonzero(small)[0]:
-            tx0, tx1 = (np.clip(np.floor(np.array([x0[i], x1[i]]) / leaf), 0, ntx - 1)
-                        .astype(np.int64))
-            ty0, ty1 = (np.clip(np.floor(np.array([y0[i], y1[i]]) / leaf), 0, nty - 1)
-                        .astype(np.int64))
-            out[ty0:ty1 + 1, tx0:tx1 + 1] = True
+        if not small.any():
+            continue
+        # the tile rectangles the small features' screen boxes cover, marked through a 2D
+        # difference array (each rectangle's corners, summed along both axes)
+        tile = lambda v, n: np.clip(np.floor(v[small] / leaf), 0, n - 1).astype(np.int64)  # noqa: E731
+        tx0, tx1, ty0, ty1 = tile(x0, ntx), tile(x1, ntx) + 1, tile(y0, nty), tile(y1, nty) + 1
+        d = np.zeros((nty + 1, ntx + 1), dtype=np.int64)
+        for ys, xs, sign in ((ty0, tx0, 1), (ty0, tx1, -1), (ty1, tx0, -1), (ty1, tx1, 1)):
+            np.add.at(d, (ys, xs), sign)
+        out |= d.cumsum(axis=0).cumsum(axis=1)[:nty, :ntx] > 0
     return out.reshape(-1)
 
 

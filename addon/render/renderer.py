@@ -1334,7 +1334,7 @@ class _Renderer:
             sub, _ = softedge.pass_mean(Fg, ub, obj.edge, with_misfit=False)
             s[gr, gc] = (sub * (np.arange(N)[None, :] < n[:, None])).sum(axis=1) / n
 
-    def _entry_light(self, obj, rows, entries, bnd, sg, span_in, S, ctx, rig):
+    def _entry_light(self, obj, rows, entries, bnd, sg, tau_steps, span_in, S, ctx, rig):
         """The light of the steps a hard-edged medium is entered in, taken at ENTRY_SUBSAMPLES
         points of the inside part, each at the middle of an equal share of the part's opacity
         (the camera's transmittance decays from the surface), averaged (S updated in place).
@@ -1343,14 +1343,10 @@ class _Renderer:
         exponential fit between neighbouring samples follows (the side-lit hard-edged sphere
         of sigma 20: 3.9 % too dark near the terminator at tolerance 0.01, with exact shadow
         rays).  entries: (row, column, t where the medium starts, length inside) of those
-        steps; span_in: the fraction of each step inside the medium."""
+        steps; tau_steps: each step's optical depth (sg, the medium's extinction spread over the
+        whole step, times its length); span_in: the fraction of each step inside the medium."""
         r_, c_, t_in, ln = entries
-
-        def step_tau(r, c):
-            # sg is the medium's extinction spread over the whole step: the step's optical depth
-            return sg[r, c].astype(np.float64) * (bnd[r, c + 1] - bnd[r, c]) \
-                * np.take(ctx["dlen"], rows[r])
-        tau = step_tau(r_, c_)
+        tau = tau_steps[r_, c_].astype(np.float64)
         # where the part holds little, the light's steepest fall runs on into the next step:
         # that one too, where it lies wholly inside
         nx = np.nonzero((tau < 1.0) & (c_ + 1 < sg.shape[1]))[0]
@@ -1361,7 +1357,7 @@ class _Renderer:
             r_, c_ = np.concatenate([r_, rn]), np.concatenate([c_, cn])
             t_in = np.concatenate([t_in, bnd[rn, cn]])
             ln = np.concatenate([ln, bnd[rn, cn + 1] - bnd[rn, cn]])
-            tau = np.concatenate([tau, step_tau(rn, cn)])
+            tau = np.concatenate([tau, tau_steps[rn, cn].astype(np.float64)])
         keep = np.nonzero(tau > ENTRY_MIN_TAU)[0]
         if len(keep) == 0:
             return
@@ -1583,7 +1579,7 @@ class _Renderer:
                 Sn *= fac[..., None]
                 S[need] = Sn
             if entries is not None:
-                self._entry_light(obj, rows, entries, bnd, sg, span_in, S, ctx, rig)
+                self._entry_light(obj, rows, entries, bnd, sg, tau, span_in, S, ctx, rig)
             if self.cscene.surfaces and C > 1 and len(lit):
                 self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig)
             ji = alb * (sg[..., None] * S)
