@@ -1,5 +1,5 @@
 """Renders in worker processes (render.parallel = "processes"): the image the threads make (to
-float round-off: each worker subdivides and batches its own rows of tiles); cancelling, a
+float round-off: each worker subdivides and batches its own tiles); cancelling, a
 worker's error and a worker's death reach the caller, and the next render works."""
 
 import os
@@ -146,8 +146,8 @@ def test_when_renders_run_in_processes(monkeypatch):
     assert render_scene(cloud_scene("processes")).stats["parallel"] == "threads"
 
 
-def test_rows_shared_between_workers_are_all_the_cells():
-    """Each worker subdivides only its rows of tiles: together their cells are the whole
+def test_tiles_shared_between_workers_are_all_the_cells():
+    """Each worker subdivides only its tiles (a checkerboard for two, diagonals for more): together their cells are the whole
     render's, cell for cell (subdivision.py's share)."""
     from fclouds.camera import Camera
     from fclouds.objects import compile_scene
@@ -161,7 +161,7 @@ def test_rows_shared_between_workers_are_all_the_cells():
     for n in (2, 3):
         shares = [subdivide(cam, cs, leaf=16, share=(k, n)) for k in range(n)]
         for k, L in enumerate(shares):
-            assert np.all((L.y0 // 16) % n == k)
+            assert np.all((L.x0 // 16 + L.y0 // 16) % n == k)
         assert sorted(sum((cells(L) for L in shares), [])) == cells(whole)
         assert sum(len(L.pair_cell) for L in shares) == len(whole.pair_cell)
         assert sum(len(L.trip_pert) for L in shares) == len(whole.trip_pert)

@@ -27,7 +27,7 @@ from .errors import RenderCancelled
 from .indexing import ranges
 from .lighting import TAU_CAP
 from .objects import compile_scene
-from .subdivision import subdivide
+from .subdivision import subdivide, tile_owner
 from . import adaptive, brightness, parallel, quadrics as qd, softedge, zscan
 from .allocator import reuse_freed_memory
 from .blas import single_threaded_blas
@@ -552,11 +552,11 @@ class _Renderer:
                 rig_pool.shutdown(wait=True)
 
     def run_shard(self, k, n, emit, exchange=None):
-        """A worker process's share of a render split n ways (parallel.py): the rows of tiles
-        r with r % n == k (alternate rows: the shares' work evens out).  The worker builds the
+        """A worker process's share of a render split n ways (parallel.py): the leaf tiles
+        subdivision.tile_owner gives it (a checkerboard for two: the shares' work evens out).  The worker builds the
         light grids (with exchange(part) -> every worker's part, in worker order: the
         columns of its n-th of each grid's samples, trading them with the others; without,
-        all of each grid), then the cells of its rows alone (subdivision.py's share) and
+        all of each grid), then the cells of its tiles alone (subdivision.py's share) and
         batches of its tiles; emit(bi, nb, result) for each.  Returns the render's counters
         other than the batches' own."""
         if self._rig_args is not None:
@@ -573,7 +573,7 @@ class _Renderer:
         return stats
 
     def _subdivide(self, share=None):
-        """The leaf cells (subdivision.py; share: a worker's rows of tiles), cancel() polled
+        """The leaf cells (subdivision.py; share: a worker's tiles), cancel() polled
         before, during and after."""
         st = self.st
         self.check_cancel()
@@ -625,7 +625,8 @@ class _Renderer:
             leaf_work = np.zeros(0)
         owned = None
         if share is not None:
-            owned = np.repeat(np.arange(nty) % share[1] == share[0], ntx)
+            ty, tx = np.divmod(np.arange(ntx * nty), ntx)
+            owned = tile_owner(tx, ty, share[1]) == share[0]
         # adaptive pixels trace a third of a tile's pixels and then the few between that
         # disagree: a batch holds twice the tiles for about as many rays a round; tiles that
         # small features cover trace every pixel

@@ -30,6 +30,13 @@ class Leaves:
     the leaf); trip_pair, trip_pert (the perturbations live in each pair)."""
 
 
+def tile_owner(tx, ty, n):
+    """The worker (of n) whose share leaf tile (tx, ty) is in: the tiles taken diagonally,
+    (tx + ty) % n (a checkerboard for two).  Neighbouring tiles hold about the same work, so
+    the shares even out where a cloud covers a few rows of tiles unevenly."""
+    return (tx + ty) % n
+
+
 def _cell_world_lengths(camera, size, t0, t1):
     lateral = camera.lateral_size(size, 0.5 * (t0 + t1))
     return lateral, (t1 - t0)
@@ -39,9 +46,9 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
               share=None):
     """Leaf cells of the scene. min_depth: cells are not split in depth below this world length
     (the marched Z-scan steps through cells anyway); cancel() is polled once a level.
-    share=(k, n): only the leaves of the rows of leaf tiles r with r % n == k (a worker
-    process's share, parallel.py): a cell is dropped once it is one tile wide and in another
-    row (leaves are one tile wide, and a cell's leaves depend on it alone, so the shares' leaves
+    share=(k, n): only the leaves of the leaf tiles tile_owner gives worker k of n (a worker
+    process's share, parallel.py): a cell is dropped once it is one tile wide and another's
+    (leaves are one tile wide, and a cell's leaves depend on it alone, so the shares' leaves
     are exactly the whole render's)."""
     W, H = camera.width, camera.height
     objs = cscene.objects
@@ -75,7 +82,7 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     y0 = gy.ravel().astype(np.int64)
     size = np.full(x0.shape, root, dtype=np.int64)
     if share is not None:
-        mine = (size > leaf) | ((y0 // leaf) % share[1] == share[0])
+        mine = (size > leaf) | (tile_owner(x0 // leaf, y0 // leaf, share[1]) == share[0])
         x0, y0, size = x0[mine], y0[mine], size[mine]
     t0 = np.full(x0.shape, t_lo)
     t1 = np.full(x0.shape, t_hi)
@@ -211,7 +218,7 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
         cdl = dlevel[parent] + np.where(ss, 0, 1)
         inside = (cx0 < W) & (cy0 < H)
         if share is not None:
-            inside &= (csize > leaf) | ((cy0 // leaf) % share[1] == share[0])
+            inside &= (csize > leaf) | (tile_owner(cx0 // leaf, cy0 // leaf, share[1]) == share[0])
         child_ids = np.full(len(parent), -1, dtype=np.int64)
         child_ids[inside] = np.arange(inside.sum())
         parent, which = parent[inside], which[inside]
