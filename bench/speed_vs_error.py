@@ -149,9 +149,13 @@ def brute_check(name, sc, ref, cfg):
                 bf_h_vs_2h=err_metric(coarse, fine), mean_alpha=float(fine[..., 3].mean()))
 
 
-def interp_time(points, e):
-    """log-time at log-error e on a curve [(err, time)], linear in log-log; (time, extrapolated)."""
+def interp_time(points, e, hold=False):
+    """log-time at log-error e on a curve [(err, time)], linear in log-log; (time, extrapolated).
+    hold: where e is looser than every point's error, the time of the loosest point (the
+    fastest of a Pareto front: it is within e), not extrapolated; (time, "held")."""
     p = sorted((er, t) for er, t in points if er > 0 and t > 0)
+    if hold and p and e >= p[-1][0]:
+        return p[-1][1], "held"
     if len(p) < 2:
         return (p[0][1] if p and abs(math.log(p[0][0] / e)) < 1e-9 else float("nan")), True
     le = math.log(e)
@@ -179,6 +183,34 @@ def monotone(points):
             out.append((er, t))
             best = er
     return out
+
+
+def speedups(d):
+    """A scene's speedups at 1 % and 0.3 % error (d["speedup"]) and at each point of the
+    renderer's Pareto front (d["speedup_points"]).  The renderer's time at an error looser than
+    all its renders reached is its fastest render's (held: the speedup a lower bound; a
+    log-log extrapolation toward faster renders it never made flattered the target cloud: 17.1x
+    against 9.4x at its fastest render within 1 %); the naive march's is extrapolated."""
+    rp = monotone([(s["err"], s["secs"]) for s in d["sweep"]])
+    npnt = monotone([(s["err"], s["secs"]) for s in d["naive"]])
+    sp = {}
+    for e in (0.01, 0.003):
+        tr, xr = interp_time(rp, e, hold=True)
+        tn, xn = interp_time(npnt, e)
+        sp[e] = dict(render=tr, naive=tn, speedup=tn / tr if tr > 0 else float("nan"),
+                     extrapolated=bool(xn) or xr is True, held=xr == "held")
+    # over the renderer's own points
+    own = []
+    for er, t in rp:
+        tn, xn = interp_time(npnt, er)
+        own.append((er, t, tn, tn / t, xn))
+    d["speedup"] = sp
+    d["speedup_points"] = own
+
+
+def _speedup_text(s):
+    """'12.3×', '≥ 9.4×' (held), '17.1×*' (extrapolated)."""
+    return f"{'≥ ' if s.get('held') else ''}{s['speedup']:.1f}×{'*' if s['extrapolated'] else ''}"
 
 
 def mem_child(w, h, mode="processes"):
@@ -225,8 +257,8 @@ def redo_memory(quick=False, measure=True, tag=""):
     """Re-measure only the peak memory and rewrite the report from the saved results."""
     suffix = _suffix(quick, tag)
     data = json.loads((CACHE / f"results{suffix}.json").read_text())
-    data["scenes"] = {n: dict(d, speedup={float(k): v for k, v in d["speedup"].items()})
-                      for n, d in data["scenes"].items()}
+    for d in data["scenes"].values():
+        speedups(d)               # by this version's rule (the saved sweeps are the runs)
     cfg = QUICK if quick else FULL
     mw, mh = cfg["mem_res"]
     if measure:
@@ -311,22 +343,8 @@ def main(argv=None):
         (CACHE / ("partial_quick.json" if a.quick else "partial.json")).write_text(json.dumps(data, indent=1))
 
     # speedups at equal error --------------------------------------------------------------------
-    for name, d in data["scenes"].items():
-        rp = monotone([(s["err"], s["secs"]) for s in d["sweep"]])
-        npnt = monotone([(s["err"], s["secs"]) for s in d["naive"]])
-        sp = {}
-        for e in (0.01, 0.003):
-            tr, xr = interp_time(rp, e)
-            tn, xn = interp_time(npnt, e)
-            sp[e] = dict(render=tr, naive=tn, speedup=tn / tr if tr > 0 else float("nan"),
-                         extrapolated=xr or xn)
-        # over the renderer's own points
-        own = []
-        for er, t in rp:
-            tn, xn = interp_time(npnt, er)
-            own.append((er, t, tn, tn / t, xn))
-        d["speedup"] = sp
-        d["speedup_points"] = own
+    for d in data["scenes"].values():
+        speedups(d)
 
     # 1280x720 targets ---------------------------------------------------------------------------
     hd = {}
@@ -438,7 +456,7 @@ def _targets(data, cfg):
                     bool(r and r["secs"] <= 1.5)))
     sps = {n: d["speedup"][0.01] for n, d in data["scenes"].items()}
     if sps:
-        txt = ", ".join(f"{n} {v['speedup']:.1f}×{'*' if v['extrapolated'] else ''}"
+        txt = ", ".join(f"{n} {_speedup_text(v)}"
                         f"{' (invalid: reference not converged)' if data['scenes'][n]['bf']['ref_vs_bf'] > 0.01 else ''}"
                         for n, v in sps.items())
         out.append(("≥ 10× faster than naive at equal error (1%) on every scene", txt,
@@ -521,7 +539,7 @@ def write_report(data, a, cfg, suffix):
     for n, d in data["scenes"].items():
         bf = d["bf"]
         rs = "cached" if d["ref_secs"] is None else f"{d['ref_secs']:.1f}"
-        L.append(f"| {n} | {what.get(n, '')} | {rs} | {bf['crop']} | {bf['step']} | {100 * bf['ref_vs_bf']:.2f}% | "
+        L.append(f"| {n} | {what.get(n, '')} | {rs} | {tuple(bf['crop'])} | {bf['step']} | {100 * bf['ref_vs_bf']:.2f}% | "
                  f"{100 * bf['bf_h_vs_2h']:.2f}% | {bf['mean_alpha']:.2f} |")
     L.append("")
     L.append(f"## Tolerance sweep, {W}x{H}\n")
@@ -550,14 +568,16 @@ def write_report(data, a, cfg, suffix):
     L.append("")
     L.append("## Speedup at equal error\n")
     L.append("Each curve reduced to its Pareto front (fastest setting per error level), log-time interpolated "
-             "linearly in log-error; `*` = at least one curve extrapolated beyond its measured range.\n")
+             "linearly in log-error; `*` = the naive curve extrapolated beyond its measured range; "
+             "`≥` = every render of the sweep erred less than that: the fastest of them stands "
+             "(a lower bound on the speedup).\n")
     L.append("| scene | renderer s @1% | naive s @1% | speedup @1% | renderer s @0.3% | naive s @0.3% | speedup @0.3% |")
     L.append("|---|---|---|---|---|---|---|")
     for n, d in data["scenes"].items():
         c = []
         for e in (0.01, 0.003):
             s = d["speedup"][e]
-            c += [f"{s['render']:.3f}", f"{s['naive']:.2f}", f"{s['speedup']:.1f}×{'*' if s['extrapolated'] else ''}"]
+            c += [f"{s['render']:.3f}", f"{s['naive']:.2f}", _speedup_text(s)]
         bad = d["bf"]["ref_vs_bf"] > 0.01
         L.append(f"| {n}{' (reference NOT converged)' if bad else ''} | " + " | ".join(c) + " |")
     L.append("")
