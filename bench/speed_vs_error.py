@@ -71,9 +71,9 @@ FAST_BUDGET = 0.6      # seconds
 
 def timed_render(scene, runs, slow):
     """(median seconds, result, runs) of `runs` renders; one run when the first is slower than
-    slow; more (up to FAST_RUNS) when `runs` more of them take less than FAST_BUDGET seconds
-    (the tenths of a second the ratios near 10x hang on: a median of 3 moved with one slow
-    render)."""
+    slow; more, up to FAST_RUNS, as many as take FAST_BUDGET seconds at the faster of the first
+    two (the hundredths of a second the ratios near 10x hang on: a median of 3 moved with one
+    slow render)."""
     times, res = [], None
     n = runs
     while len(times) < n:
@@ -160,9 +160,10 @@ def brute_check(name, sc, ref, cfg):
 
 
 def interp_time(points, e, hold=False):
-    """log-time at log-error e on a curve [(err, time)], linear in log-log; (time, extrapolated).
-    hold: where e is looser than every point's error, the time of the loosest point (the
-    fastest of a Pareto front: it is within e), not extrapolated; (time, "held")."""
+    """log-time at log-error e on a curve [(err, time)], linear in log-log; (time, extrapolated)
+    (extrapolated: True or False).  hold: where e is looser than every point's error, the time
+    of the loosest point (the fastest of a Pareto front: it is within e) and "held" in its place,
+    instead of an extrapolation."""
     p = sorted((er, t) for er, t in points if er > 0 and t > 0)
     if hold and p and e >= p[-1][0]:
         return p[-1][1], "held"
@@ -341,7 +342,7 @@ def main(argv=None):
             nr = 1
             if secs < 1.0 and cfg["runs"] > 1:
                 ts = [secs]
-                # as many runs as the renderer's of the same length (timed_render)
+                # as many runs as timed_render gives a render of that length
                 for _ in range(max(cfg["runs"], min(FAST_RUNS, int(FAST_BUDGET / secs))) - 1):
                     t = time.perf_counter()
                     naive.Naive(base_sc, scenes.BASE_DIR).render(hstep)

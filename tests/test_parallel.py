@@ -147,8 +147,8 @@ def test_when_renders_run_in_processes(monkeypatch):
 
 
 def test_tiles_shared_between_workers_are_all_the_cells():
-    """Each worker subdivides only its tiles (a checkerboard for two, diagonals for more): together their cells are the whole
-    render's, cell for cell (subdivision.py's share)."""
+    """Each worker subdivides only its tiles (a checkerboard for two, diagonals for more):
+    together their cells are the whole render's, cell for cell (subdivision.py's share)."""
     from fclouds.camera import Camera
     from fclouds.objects import compile_scene
     from fclouds.subdivision import subdivide

@@ -9,11 +9,12 @@ cumulus 1.14x, the wispy shell 1.18x and the demo 1.27x faster than one.
 The workers are subprocesses of the same interpreter (``sys.executable -c ...``, not
 multiprocessing's spawn, which re-imports the caller's __main__), started once per process and
 kept for its later renders (the first pays their start, ~0.3-0.5 s).  Worker k of n renders the
-leaf tiles (x, y) with (x + y) % n == k (subdivision.tile_owner): it builds its n-th of each light grid's columns and trades them
-with the others through this process (a "part" message from each, then every part to every
-worker: each ends with the whole grid) and subdivides only its tiles, whose cells are exactly
-the whole render's there (renderer.run_shard, subdivision.py's share), so the image is the
-threads' to float round-off (it does not depend on how rays are batched: tests/test_render.py).
+leaf tiles (x, y) with (x + y) % n == k (subdivision.tile_owner): it builds its n-th of each light
+grid's columns and trades them with the others through this process (a "part" message from each,
+then every part to every worker: each ends with the whole grid) and subdivides only its tiles,
+whose cells are exactly the whole render's there (renderer.run_shard, subdivision.py's share),
+so the image is the threads' to float round-off (it does not depend on how rays are batched:
+tests/test_render.py).
 A worker waiting for the others' parts is released by an "abort" message when the render
 fails or is cancelled.  Messages are length-prefixed pickles over the worker's stdin and stdout
 (inside the worker, stdout is re-pointed at stderr so nothing else writes to the channel); a

@@ -553,10 +553,10 @@ class _Renderer:
 
     def run_shard(self, k, n, emit, exchange=None):
         """A worker process's share of a render split n ways (parallel.py): the leaf tiles
-        subdivision.tile_owner gives it (a checkerboard for two: the shares' work evens out).  The worker builds the
-        light grids (with exchange(part) -> every worker's part, in worker order: the
-        columns of its n-th of each grid's samples, trading them with the others; without,
-        all of each grid), then the cells of its tiles alone (subdivision.py's share) and
+        subdivision.tile_owner gives it (a checkerboard for two: the shares' work evens out).
+        The worker builds the light grids (with exchange(part) -> every worker's part, in worker
+        order: the columns of its n-th of each grid's samples, trading them with the others;
+        without, all of each grid), then the cells of its tiles alone (subdivision.py's share) and
         batches of its tiles; emit(bi, nb, result) for each.  Returns the render's counters
         other than the batches' own."""
         if self._rig_args is not None:
