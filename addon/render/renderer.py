@@ -327,8 +327,8 @@ class _Output:
             # one ray per pixel: each pixel is written once, straight into the float32 outputs
             # (pixels no batch renders see the background: alpha 0, T 1, depth 1e10)
             self.rgba = np.empty((npx, 4), dtype=np.float32)
-            self.rgba[:, :3] = 0.0 if st.film_transparent else st.background
-            self.rgba[:, 3] = 0.0
+            # one broadcast of the whole pixel (two strided column fills took 2x as long)
+            self.rgba[:] = np.append(np.zeros(3) if st.film_transparent else st.background, 0.0)
             self.T = np.ones(npx, dtype=np.float32)
             self.depth = np.full(npx, 1e10, dtype=np.float32)
         else:
@@ -1624,11 +1624,19 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
             r.t_start = t_start
         r._stats.update(info)
         if parallel.wanted(r.st.parallel, r.threads, r.camera.width * r.camera.height * r.st.spp):
-            out = _Output(r.st, r.camera)
+            # the image is allocated when the first batch comes back, not before the workers get
+            # the job (filling a 1280x720 one took 8-12 ms)
+            out = []
+
+            def gather(res):
+                if not out:
+                    out.append(_Output(r.st, r.camera))
+                out[0].gather(res, r._stats)
             args = (scene, base_dir, width, height, occluder_depth)
-            stats = parallel.render(r, args, lambda res: out.gather(res, r._stats))
+            stats = parallel.render(r, args, gather)
             if stats is not None:
-                return r.finish(out, stats, mode="processes")
+                return r.finish(out[0] if out else _Output(r.st, r.camera), stats,
+                                mode="processes")
         return r.run()
 
 
