@@ -1083,6 +1083,31 @@ class _Renderer:
         t_stop = np.minimum(t_stop, ray_hi)
         C = STEPS_PER_PASS
         steps_c = np.arange(C + 1, dtype=np.float64)
+        # each ray's last piece bounds (below): the interval they were made in, the pieces'
+        # edges, where they would have ended without the interval's end, and the extinction
+        # each piece can hold
+        pc_e = np.full(n, -1, dtype=np.int64)
+        pc_edges = np.zeros((n, C + 1))
+        pc_end = np.zeros(n)
+        pc_sig = np.zeros((n, C))
+
+        def plan_pieces(pe, sig_p, a_, end_, dl, grow_c):
+            """(none, start, within, cap) of pieces pe / sig_p for rays at a_: whether no piece
+            ahead can hold medium, where the first that can starts, the longest step that keeps
+            a pass of C within the pieces from there (end_: their span's end before the
+            interval's end cut it) and the longest that holds at most tau_step."""
+            held = sig_p > 0
+            k0 = np.argmax(held, axis=1)
+            none = ~held.any(axis=1)
+            # from the first piece that can hold medium, steps for the most any piece from
+            # there to the span's end can hold, the pass kept within those pieces (sizing
+            # the steps by the nearer pieces alone, larger, erred 0.42 % instead of 0.24 % on
+            # the storm cloud at tolerance 0.003)
+            rest = np.where(np.arange(C)[None, :] >= k0[:, None], sig_p, 0.0).max(axis=1)
+            start = np.maximum(pe[np.arange(len(pe)), k0], a_)
+            within = (end_ - start) * dl / C
+            return none, start, within, st.tau_step / np.maximum(rest, 1e-300) * grow_c
+
         while True:
             self.check_cancel()
             rows = np.nonzero((ptr < end) & ~film.done & (film.T > st.eps))[0]
@@ -1111,37 +1136,57 @@ class _Renderer:
             # step is the longest that keeps the pass within pieces it is safe for
             cb = np.nonzero(capped[e])[0]
             if len(cb):
-                grow_c = grow[cb] if self.adaptive_steps else 1.0
+                grow_c = grow[cb] if self.adaptive_steps else np.ones(len(cb))
                 H = e_hobj[e[cb]] * grow_c
                 Ht = H / dlen[rows[cb]]
-                pe = np.minimum(a[cb, None] + Ht[:, None] * steps_c[None, :], b[cb, None])
-                sig_p = np.zeros((len(cb), C))
-                for k, oi in enumerate(vids):
-                    sel = np.nonzero(e_mask[e[cb], k])[0]
-                    if len(sel) == 0:
-                        continue
-                    o, rc = self.cscene.objects[oi], coeffs[oi]
-                    rr = rows[cb[sel]]
-                    Flo = rc.piece_lower_bounds(rr, pe[sel] - rc.tm[rr][:, None])
-                    s_hi = (Flo <= 0).astype(float) if o.edge <= 0 else np.clip(-Flo / o.edge, 0.0, 1.0)
-                    sig_p[sel] += o.sigma0 * tmaxes[k] * s_hi
-                sig_p[pe[:, 1:] <= pe[:, :-1]] = 0.0      # pieces past the interval's end
-                held = sig_p > 0
-                k0 = np.argmax(held, axis=1)
-                none = ~held.any(axis=1)
-                # from the first piece that can hold medium, steps for the most any piece from
-                # there to the span's end can hold, the pass kept within those pieces (sizing
-                # the steps by the nearer pieces alone, larger, erred 0.42 % instead of 0.24 % on
-                # the storm cloud at tolerance 0.003)
-                rest = np.where(np.arange(C)[None, :] >= k0[:, None], sig_p, 0.0).max(axis=1)
-                h_w[cb] = np.where(none, H, np.minimum(
-                    H * (C - k0) / C, st.tau_step / np.maximum(rest, 1e-300) * grow_c))
-                start = pe[np.arange(len(cb)), k0]
+                rcb = rows[cb]
+                none = np.zeros(len(cb), dtype=bool)
+                start = np.empty(len(cb))
+                pend = np.empty(len(cb))
+                # a ray's pieces serve its later passes in the same interval while it is in
+                # the first half of them and the tau_step bound, not their span, sizes its
+                # steps (the dense target's rays bounded 8 new pieces a pass, one of which the
+                # pass's steps sized for the medium reached: a tenth of its time)
+                kc = np.nonzero((pc_e[rcb] == e[cb]) & (a[cb] >= pc_edges[rcb, 0])
+                                & (a[cb] < pc_edges[rcb, C // 2]))[0]
+                if len(kc):
+                    rk = rcb[kc]
+                    # (pieces wholly behind the ray hold nothing for it)
+                    sk = np.where(pc_edges[rk, 1:] > a[cb[kc], None], pc_sig[rk], 0.0)
+                    nk, stk, wk, ck = plan_pieces(pc_edges[rk], sk, a[cb[kc]], pc_end[rk],
+                                                  dlen[rk], grow_c[kc])
+                    ok = ~nk & (ck < wk)
+                    kc, stk, ck = kc[ok], stk[ok], ck[ok]
+                    start[kc], pend[kc] = stk, pc_edges[rcb[kc], -1]
+                    h_w[cb[kc]] = ck
+                fresh = np.ones(len(cb), dtype=bool)
+                fresh[kc] = False
+                nc = np.nonzero(fresh)[0]
+                if len(nc):
+                    rn = rcb[nc]
+                    end_n = a[cb[nc]] + C * Ht[nc]
+                    pe = np.minimum(a[cb[nc], None] + Ht[nc, None] * steps_c[None, :],
+                                    b[cb[nc], None])
+                    sig_p = np.zeros((len(nc), C))
+                    for k, oi in enumerate(vids):
+                        sel = np.nonzero(e_mask[e[cb[nc]], k])[0]
+                        if len(sel) == 0:
+                            continue
+                        o, rc = self.cscene.objects[oi], coeffs[oi]
+                        rr = rn[sel]
+                        Flo = rc.piece_lower_bounds(rr, pe[sel] - rc.tm[rr][:, None])
+                        s_hi = (Flo <= 0).astype(float) if o.edge <= 0 else np.clip(-Flo / o.edge, 0.0, 1.0)
+                        sig_p[sel] += o.sigma0 * tmaxes[k] * s_hi
+                    sig_p[pe[:, 1:] <= pe[:, :-1]] = 0.0      # pieces past the interval's end
+                    pc_e[rn], pc_edges[rn], pc_end[rn], pc_sig[rn] = e[cb[nc]], pe, end_n, sig_p
+                    nn, stn, wn, cn = plan_pieces(pe, sig_p, a[cb[nc]], end_n, dlen[rn], grow_c[nc])
+                    none[nc], start[nc], pend[nc] = nn, stn, pe[:, -1]
+                    h_w[cb[nc]] = np.where(nn, H[nc], np.minimum(wn, cn))
                 mv = np.nonzero(~none & (start > a[cb]))[0]
                 a[cb[mv]] = start[mv]
                 if np.any(none):
                     # nothing within the span: the ray moves on to its end without sampling
-                    keep = self._skip_spans(cb[none], pe[none, -1], rows, b, t_cur, ptr)
+                    keep = self._skip_spans(cb[none], pend[none], rows, b, t_cur, ptr)
                     rows, e, a, b, h_w = rows[keep], e[keep], a[keep], b[keep], h_w[keep]
                     if np.ndim(grow):
                         grow = grow[keep]
