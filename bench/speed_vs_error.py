@@ -27,6 +27,7 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
 import fclouds  # noqa: E402
+import machine_speed  # noqa: E402
 import naive  # noqa: E402
 import plot_svg  # noqa: E402
 import scenes  # noqa: E402
@@ -309,6 +310,7 @@ def main(argv=None):
     RESULTS.mkdir(parents=True, exist_ok=True)
     CACHE.mkdir(parents=True, exist_ok=True)
     t_all = time.perf_counter()
+    speed_before = machine_speed.run(1)[0]
     W, H = cfg["res"]
     # the worker processes start with the first render that uses them (~0.3-0.5 s): started
     # here, so that no timed render pays for it
@@ -436,6 +438,8 @@ def main(argv=None):
         log(f"   {scal['memory_threads']}")
     data["scaling"] = scal
     data["wall"] = time.perf_counter() - t_all
+    # the machine's own speed before and after (a slow spell shows here, not only in the figures)
+    data["machine_speed"] = [speed_before, machine_speed.run(1)[0]]
     data["rev"] = _revision()            # the renderer that made these figures
     suffix = _suffix(a.quick, a.tag)
     (CACHE / f"results{suffix}.json").write_text(json.dumps(data, indent=1, default=str))
@@ -527,6 +531,10 @@ def write_report(data, a, cfg, suffix):
     L.append(f"Command: `{cmd}` — {data['wall'] / 60:.1f} min wall.  ")
     L.append(f"Machine: nproc = {os.cpu_count()}, {platform.processor() or platform.machine()}, "
              f"Python {platform.python_version()}, numpy {numpy.__version__}.  ")
+    if data.get("machine_speed"):
+        b, e = data["machine_speed"]
+        L.append(f"Machine speed (`bench/machine_speed.py`'s loop, one process; 1.43 s on a good hour "
+                 f"here): {b:.2f} s before the run, {e:.2f} s after.  ")
     rev, dirty = data.get("rev") or _revision()
     L.append(f"Renderer: commit {rev}{' + uncommitted changes in addon/ or examples/' if dirty else ''}.\n"
              if rev else "")
