@@ -43,6 +43,8 @@ turns it off.
 
 import numpy as np
 
+from .quadrics import box_corners
+
 __all__ = ["MIN_TOLERANCE", "SMALL_FEATURE_PX", "theta", "lattice", "refine_and_fill",
            "small_feature_tiles"]
 
@@ -76,12 +78,6 @@ def lattice(tiles_x0, tiles_y0, leaf, W, H):
     return (ly[:, :, None] & lx[:, None, :]).reshape(len(w), -1)
 
 
-def _corners(lo, hi):
-    """(n, 8, 3) corners of boxes lo, hi (n, 3)."""
-    sel = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=bool)
-    return np.where(sel[None], hi[:, None, :], lo[:, None, :])
-
-
 def small_feature_tiles(camera, objects, leaf, ntx, nty):
     """(nty * ntx,) bool: the leaf tiles a small feature covers -- an object's box or one of its
     perturbations' support boxes (bulges and dents: a bump or a hole) whose screen box is less
@@ -103,7 +99,7 @@ def small_feature_tiles(camera, objects, leaf, ntx, nty):
         lo, hi = lo[ok], hi[ok]
         if len(lo) == 0:
             continue
-        c = _corners(lo, hi).reshape(-1, 3) @ o.M[:3, :3].T + o.M[:3, 3]
+        c = box_corners(lo, hi).reshape(-1, 3) @ o.M[:3, :3].T + o.M[:3, 3]
         x, y, t = camera.project(c)
         x, y, t = (a.reshape(-1, 8) for a in (x, y, t))
         front = np.all(t > 0, axis=1) & np.all(np.isfinite(x) & np.isfinite(y), axis=1)
@@ -114,7 +110,8 @@ def small_feature_tiles(camera, objects, leaf, ntx, nty):
             continue
         # the tile rectangles the small features' screen boxes cover, marked through a 2D
         # difference array (each rectangle's corners, summed along both axes)
-        tile = lambda v, n: np.clip(np.floor(v[small] / leaf), 0, n - 1).astype(np.int64)  # noqa: E731
+        def tile(v, n):
+            return np.clip(np.floor(v[small] / leaf), 0, n - 1).astype(np.int64)
         tx0, tx1, ty0, ty1 = tile(x0, ntx), tile(x1, ntx) + 1, tile(y0, nty), tile(y1, nty) + 1
         d = np.zeros((nty + 1, ntx + 1), dtype=np.int64)
         for ys, xs, sign in ((ty0, tx0, 1), (ty0, tx1, -1), (ty1, tx0, -1), (ty1, tx1, 1)):

@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import RenderCancelled
 from .indexing import ranges
-from .quadrics import box_span, transform
+from .quadrics import box_corners, box_span, transform
 
 __all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
 
@@ -98,10 +98,6 @@ def _frame(w):
     u /= np.linalg.norm(u)
     v = np.cross(w, u)
     return u, v, w
-
-
-def _corners(lo, hi):
-    return np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
 
 
 def _disk_rule(half_angle):
@@ -705,7 +701,7 @@ class DirectionalGrid(_Grid):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.u, self.v, self.w = _frame(direction)
         R = np.stack([self.u, self.v, self.w])               # world -> frame
-        c = _corners(lo, hi) @ R.T
+        c = box_corners(lo, hi) @ R.T
         cmin, cmax = c.min(0), c.max(0)
         h = np.array([h_across, h_across, h_along], dtype=np.float64)
         for _ in range(200):
@@ -823,7 +819,7 @@ class _PointShadow:
                  fine_dtau=None, span=None, threads=1, occluder=None, share=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         L = np.asarray(light, dtype=np.float64)
-        corners = _corners(lo, hi) - L
+        corners = box_corners(lo, hi) - L
         centre = 0.5 * (lo + hi) - L
         self.grids, self.faces = [], None
         dist = np.linalg.norm(centre)

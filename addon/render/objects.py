@@ -199,10 +199,7 @@ class CompiledObject:
 
     # world extent ------------------------------------------------------------------------------
     def world_corners(self):
-        lo, hi = self.box
-        c = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1])
-                      for z in (lo[2], hi[2])])
-        return c @ self.M[:3, :3].T + self.M[:3, 3]
+        return qd.box_corners(*self.box) @ self.M[:3, :3].T + self.M[:3, 3]
 
     def world_box(self):
         c = self.world_corners()

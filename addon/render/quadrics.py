@@ -125,6 +125,16 @@ def ray_coefficients(coefs, p0, d, features=None):
     return quad @ f2, quad @ f1 + coefs[:, 6:9] @ lin, coefs @ f0
 
 
+_CORNER_SEL = np.array([[x, y, z] for x in (0, 1) for y in (0, 1) for z in (0, 1)], dtype=bool)
+
+
+def box_corners(lo, hi):
+    """The 8 corners of boxes [lo, hi]: (8, 3) for one box (lo, hi (3,)), (n, 8, 3) for n
+    (lo, hi (n, 3)); x slowest, z fastest."""
+    lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+    return np.where(_CORNER_SEL, hi[..., None, :], lo[..., None, :])
+
+
 def box_span(o, d, lo, hi):
     """Parameter range [tmin, tmax] of the lines o + t d (n, 3) inside the box [lo, hi] (slab
     method; a line parallel to a slab is inside it all along or nowhere; tmin > tmax: misses).

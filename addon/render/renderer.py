@@ -1157,7 +1157,7 @@ class _Renderer:
                                                   dlen[rk], grow_c[kc])
                     ok = ~nk & (ck < wk)
                     kc, stk, ck = kc[ok], stk[ok], ck[ok]
-                    start[kc], pend[kc] = stk, pc_edges[rcb[kc], -1]
+                    start[kc] = stk
                     h_w[cb[kc]] = ck
                 fresh = np.ones(len(cb), dtype=bool)
                 fresh[kc] = False
