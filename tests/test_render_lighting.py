@@ -533,6 +533,27 @@ def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     assert _side_lit_error(sigma, tol, "sun") <= tol
 
 
+@pytest.mark.parametrize("sigma", [200.0, 20.0])
+def test_lit_early_termination_leaves_out_at_most_epsilon(sigma):
+    """The dense side-lit sphere with the rays stopped once their transmittance is below epsilon
+    against the same render never stopping them (epsilon 0): what is left out lies behind an
+    opacity of 1 - epsilon, so no pixel's colour moves by more than epsilon times the brightest
+    source (albedo times the sun's isotropic in-scatter plus the sky) and its alpha by no more
+    than epsilon (the background is black)."""
+    def render(eps):
+        d = _side_lit_sphere(sigma, 0.01)
+        d["render"] = dict(d["render"], transmittance_epsilon=eps)
+        return render_scene(validate(d))
+
+    never = render(0.0)
+    brightest = _SIDE["albedo"] * (_SIDE["E"] / (4.0 * math.pi) + _SIDE["amb"])
+    for eps in (0.01, 0.05):
+        early = render(eps)
+        assert early.stats["terminated_rays"] > 300
+        assert np.abs(early.rgba[..., :3] - never.rgba[..., :3]).max() <= eps * brightest
+        assert np.abs(early.rgba[..., 3] - never.rgba[..., 3]).max() <= eps
+
+
 @pytest.mark.parametrize("sigma,tol,h", [(200.0, 0.01, 0.002), (200.0, 0.003, 0.002),
                                          (20.0, 0.003, 0.004)])
 def test_dense_textured_side_lit_sphere_within_the_tolerance(sigma, tol, h):

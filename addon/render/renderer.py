@@ -1561,10 +1561,20 @@ class _Renderer:
             alb = obj.albedo.astype(f32)
         if self._rig_job is not None:
             rig = self._light_rig()
-            lit = np.flatnonzero(sg > 0)
             S = np.zeros((m, C, 3), dtype=f32)
             L = bnd[:, 1:] - bnd[:, :-1]
             tau = sg * (L * np.take(ctx["dlen"], rows)[:, None]).astype(f32)
+            lit = sg > 0
+            if st.eps > 0 and C > 2:
+                # a ray stops once its transmittance is below epsilon, but a pass's steps are
+                # sampled together: the steps after the one the ray entered below it add at
+                # most epsilon of the light and get none (that one keeps its light, so the
+                # decay correction of the step before it is the same).  A sixth of the dense
+                # target's (sigma0 200) samples at tolerance 0.01
+                # (the transmittance at the start of step k - 1, for k >= 2)
+                T_prev = ctx["film"].T[rows][:, None] * np.exp(-np.cumsum(tau[:, :-2], axis=1))
+                lit[:, 2:] &= T_prev >= st.eps
+            lit = np.flatnonzero(lit)
             # each sample's weight in the image: the camera's transmittance to the step's
             # middle (this volume's steps only: others sharing the pass would lower it).  The
             # exact shadow rays go where a lookup's spread times it is large: behind most of a
