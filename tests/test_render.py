@@ -463,6 +463,32 @@ def test_image_does_not_depend_on_threads_or_batches(monkeypatch, extra):
             assert np.abs(getattr(res, name) - getattr(ref, name)).max() <= 1e-6, name
 
 
+def test_dense_cloud_image_does_not_depend_on_threads_or_batches(monkeypatch):
+    """The untextured cumulus at sigma0 200: the few rays still marching after several passes
+    (grazing its fringe, deep in its skin) take longer passes by their own count of passes, so
+    which rays a batch or a worker holds may not change them.  Truth: one thread, one batch;
+    against two threads with batches of 256 rays and two worker processes."""
+    import os
+    from fclouds import renderer as rmod
+    from reference import untextured_cumulus
+    base = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
+    d = untextured_cumulus(edge=0.25, density=200.0)
+    d["camera"]["width"], d["camera"]["height"] = 96, 54
+    results = []
+    for threads, per_batch, parallel in ((1, 16384, "threads"), (2, 256, "threads"),
+                                         (2, 16384, "processes")):
+        monkeypatch.setattr(rmod, "RAYS_PER_BATCH", per_batch)
+        d["render"].update(tolerance=0.05, threads=threads, parallel=parallel)
+        results.append(render_scene(sc.validate(d, base_dir=base), base_dir=base))
+    ref = results[0]
+    assert ref.stats["long_passes"] > 0 and ref.rgba[..., 3].max() > 0.99
+    assert results[2].stats["parallel"] == "processes"
+    for res in results[1:]:
+        assert res.stats["long_passes"] == ref.stats["long_passes"]
+        for name in ("rgba", "depth", "transmittance"):
+            assert np.abs(getattr(res, name) - getattr(ref, name)).max() <= 1e-6, name
+
+
 def test_demo_image_does_not_depend_on_the_thread_count():
     """The textured demo cumulus (18 bulges) in 1, 2 and 3 threads: its batches differ, so do
     which of their rays take half passes (when enough of a batch's rays end early) and which

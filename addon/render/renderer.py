@@ -34,13 +34,15 @@ from .blas import single_threaded_blas
 
 SUPPORTED_LIGHTS = {"ambient", "sun", "point"}
 BATCH_COUNTERS = ("rays", "samples", "interval_evals", "terminated_rays", "zero_samples", "pad_samples",
-                  "spans_skipped", "exact_shadow_rays")
+                  "spans_skipped", "exact_shadow_rays", "long_passes")
 RAYS_PER_BATCH = 16384
 PERT_COST = 16.0               # live perturbations that cost a sample as much as the rest of it
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
+TAIL_PASSES = 4                 # a ray's passes before its passes get TAIL_WIDTH times longer
+TAIL_WIDTH = 4
 EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along
 ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries differ by more: exact
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
@@ -389,6 +391,7 @@ class _Renderer:
         self._lock = threading.Lock()
         self._stats = dict(rays=0, samples=0, interval_evals=0, cells_visited=0, cells_culled=0,
                            perturbations_pruned=0, leaves=0, terminated_rays=0, zero_samples=0, pad_samples=0, spans_skipped=0,
+                           long_passes=0,
                            exact_shadow_rays=0,
                            mode="")
         r = scene.get("render", {}) or {}
@@ -1082,7 +1085,6 @@ class _Renderer:
         ptr[ray_hi <= ray_lo] = end[ray_hi <= ray_lo]
         t_stop = np.minimum(t_stop, ray_hi)
         C = STEPS_PER_PASS
-        steps_c = np.arange(C + 1, dtype=np.float64)
         # each ray's last piece bounds (below): the interval they were made in, the pieces'
         # edges, where they would have ended without the interval's end, and the extinction
         # each piece can hold
@@ -1091,7 +1093,7 @@ class _Renderer:
         pc_end = np.zeros(n)
         pc_sig = np.zeros((n, C))
 
-        def plan_pieces(pe, sig_p, a_, end_, dl, grow_c):
+        def plan_pieces(pe, sig_p, a_, end_, dl, grow_c, C):
             """(none, start, within, cap) of pieces pe / sig_p for rays at a_: whether no piece
             ahead can hold medium, where the first that can starts, the longest step that keeps
             a pass of C within the pieces from there (end_: their span's end before the
@@ -1108,11 +1110,10 @@ class _Renderer:
             within = (end_ - start) * dl / C
             return none, start, within, st.tau_step / np.maximum(rest, 1e-300) * grow_c
 
-        while True:
-            self.check_cancel()
-            rows = np.nonzero((ptr < end) & ~film.done & (film.T > st.eps))[0]
-            if len(rows) == 0:
-                break
+        def march(rows, C):
+            """One pass of C steps on rays rows (each still marching)."""
+            steps_c = np.arange(C + 1, dtype=np.float64)
+            cached = C == STEPS_PER_PASS          # the piece bounds kept are a normal pass's
             e = ptr[rows]
             a = np.maximum(np.maximum(t_cur[rows], e_t0[e]), ray_lo[rows])
             b = np.minimum(e_t1[e], t_stop[rows])
@@ -1121,7 +1122,7 @@ class _Renderer:
                 ptr[rows[ex]] += 1
                 rows, e, a, b = rows[~ex], e[~ex], a[~ex], b[~ex]
                 if len(rows) == 0:
-                    continue
+                    return
             # steps grow as the ray's transmittance falls (what lies behind counts less):
             # x clip(T^-1/2, 1, 4)
             grow = np.clip(film.T[rows] ** -0.5, 1.0, 4.0) if self.adaptive_steps else 1.0
@@ -1148,13 +1149,14 @@ class _Renderer:
                 # steps (the dense target's rays bounded 8 new pieces a pass, one of which the
                 # pass's steps sized for the medium reached: a tenth of its time)
                 kc = np.nonzero((pc_e[rcb] == e[cb]) & (a[cb] >= pc_edges[rcb, 0])
-                                & (a[cb] < pc_edges[rcb, C // 2]))[0]
+                                & (a[cb] < pc_edges[rcb, C // 2]))[0] if cached else \
+                    np.zeros(0, dtype=np.int64)
                 if len(kc):
                     rk = rcb[kc]
                     # (pieces wholly behind the ray hold nothing for it)
                     sk = np.where(pc_edges[rk, 1:] > a[cb[kc], None], pc_sig[rk], 0.0)
                     nk, stk, wk, ck = plan_pieces(pc_edges[rk], sk, a[cb[kc]], pc_end[rk],
-                                                  dlen[rk], grow_c[kc])
+                                                  dlen[rk], grow_c[kc], C)
                     ok = ~nk & (ck < wk)
                     kc, stk, ck = kc[ok], stk[ok], ck[ok]
                     start[kc] = stk
@@ -1178,8 +1180,10 @@ class _Renderer:
                         s_hi = (Flo <= 0).astype(float) if o.edge <= 0 else np.clip(-Flo / o.edge, 0.0, 1.0)
                         sig_p[sel] += o.sigma0 * tmaxes[k] * s_hi
                     sig_p[pe[:, 1:] <= pe[:, :-1]] = 0.0      # pieces past the interval's end
-                    pc_e[rn], pc_edges[rn], pc_end[rn], pc_sig[rn] = e[cb[nc]], pe, end_n, sig_p
-                    nn, stn, wn, cn = plan_pieces(pe, sig_p, a[cb[nc]], end_n, dlen[rn], grow_c[nc])
+                    if cached:
+                        pc_e[rn], pc_edges[rn], pc_end[rn], pc_sig[rn] = e[cb[nc]], pe, end_n, sig_p
+                    nn, stn, wn, cn = plan_pieces(pe, sig_p, a[cb[nc]], end_n, dlen[rn], grow_c[nc],
+                                                  C)
                     none[nc], start[nc], pend[nc] = nn, stn, pe[:, -1]
                     h_w[cb[nc]] = np.where(nn, H[nc], np.minimum(wn, cn))
                 mv = np.nonzero(~none & (start > a[cb]))[0]
@@ -1191,7 +1195,7 @@ class _Renderer:
                     if np.ndim(grow):
                         grow = grow[keep]
                     if len(rows) == 0:
-                        continue
+                        return
             # a ray whose last pass met no medium, in an interval no object fills: a pass's span
             # where F > 0 for every object there (a float32 lower bound) holds nothing: skipped.
             # Worth it where the rays carry many perturbations (cells fit clouds of many small
@@ -1216,7 +1220,7 @@ class _Renderer:
                     if np.ndim(grow):
                         grow = grow[keep]
                     if len(rows) == 0:
-                        continue
+                        return
             h_t = h_w / dlen[rows]
             # jitter against banding shifts the phase of each ray's step grid (its first step in
             # a cell is a fraction of a step; a ray running on from a touching interval keeps
@@ -1246,6 +1250,27 @@ class _Renderer:
                 if len(rows[g]):
                     self._sample_pass(rows[g], e[g], bnd[g, :width + 1], e_end[g], b_end[g],
                                       full_rows[g], ctx, coeffs, vids, e_mask, t_cur, ptr, air)
+            npass[rows] += 1
+            if C != STEPS_PER_PASS:
+                self.stats["long_passes"] += len(rows)
+
+        # a ray in its TAIL_PASSES + 1-th pass or later takes passes TAIL_WIDTH times as long
+        # (a ray's own count: the image does not depend on how rays are batched): the few
+        # rays left marching after most have ended (grazing the fringe in short steps, deep
+        # in a dense medium) ran in passes of a handful of rows whose cost is their numpy calls
+        npass = np.zeros(n, dtype=np.int64)
+        while True:
+            self.check_cancel()
+            rows = np.nonzero((ptr < end) & ~film.done & (film.T > st.eps))[0]
+            if len(rows) == 0:
+                break
+            tail = npass[rows] >= TAIL_PASSES
+            if not tail.any():
+                march(rows, STEPS_PER_PASS)
+                continue
+            if not tail.all():
+                march(rows[~tail], STEPS_PER_PASS)
+            march(rows[tail], STEPS_PER_PASS * TAIL_WIDTH)
 
     def _skip_spans(self, es, end, rows, b, t_cur, ptr):
         """Rays rows[es] move on to depths end (nothing to sample before them), to their next
