@@ -1265,12 +1265,9 @@ class _Renderer:
             if len(rows) == 0:
                 break
             tail = npass[rows] >= TAIL_PASSES
-            if not tail.any():
-                march(rows, STEPS_PER_PASS)
-                continue
-            if not tail.all():
-                march(rows[~tail], STEPS_PER_PASS)
-            march(rows[tail], STEPS_PER_PASS * TAIL_WIDTH)
+            for sel, width in ((~tail, STEPS_PER_PASS), (tail, STEPS_PER_PASS * TAIL_WIDTH)):
+                if sel.any():
+                    march(rows[sel], width)
 
     def _skip_spans(self, es, end, rows, b, t_cur, ptr):
         """Rays rows[es] move on to depths end (nothing to sample before them), to their next
