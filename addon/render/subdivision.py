@@ -30,6 +30,10 @@ class Leaves:
     the leaf); trip_pair, trip_pert (the perturbations live in each pair)."""
 
 
+ROOT_TILES = 256
+ROOT_TRIPLES = 4096
+
+
 def tile_owner(tx, ty, n):
     """The worker (of n) whose share leaf tile (tx, ty) is in: the tiles taken diagonally,
     (tx + ty) % n (a checkerboard for two).  Neighbouring tiles hold about the same work, so
@@ -72,8 +76,17 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     if not t_hi > t_lo:
         return empty
 
-    # root tiles: leaf * 2^k pixels, about 8 tiles across the larger dimension
+    # root tiles: leaf * 2^k pixels, about 8 tiles across the larger dimension, or finer while
+    # there are at most ROOT_TILES of them and ROOT_TRIPLES perturbation-cell pairs: each level
+    # costs its numpy calls (about 1 ms) whatever its cells, and a root level of a few hundred
+    # cells costs less than the levels it saves; with many perturbations the coarse levels'
+    # pruning pays for itself (a worker's share of the 320x180 target cloud, 12 bulges: 15 root
+    # tiles 6.98 ms, 240 5.60 ms; 1280x720 26.1 -> 19.3 ms; the cloud of 1000 bulges: 15 root
+    # tiles 25.6 ms, 60 29.9 ms)
     k = max(0, int(math.ceil(math.log2(max(W, H) / (leaf * 8.0)))))
+    limit = min(ROOT_TILES, ROOT_TRIPLES / max(1, sum(o.npert for o in objs)))
+    while k > 0 and -(-W // (leaf << (k - 1))) * -(-H // (leaf << (k - 1))) <= limit:
+        k -= 1
     root = leaf * (1 << k)
     xs = np.arange(0, W, root)
     ys = np.arange(0, H, root)

@@ -1,0 +1,93 @@
+"""Subdivision never culls medium: every point inside an object (F < 0, F evaluated at the point)
+that the camera sees lies in a leaf cell listing that object, with every perturbation whose
+support holds the point (Q_i > 0 there) live in it -- whether the root tiles are the leaf tiles
+(few perturbations) or coarser (many), and for each worker's share of the tiles."""
+
+import os
+
+import numpy as np
+import pytest
+
+from fclouds import scene as sc
+from fclouds.camera import Camera
+from fclouds.objects import compile_scene
+from fclouds.subdivision import subdivide
+
+from reference import trs, untextured_cumulus
+
+EXAMPLES = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
+
+
+def _cumulus():
+    d = untextured_cumulus(edge=0.25, density=4.0)
+    return sc.validate(d, base_dir=EXAMPLES)
+
+
+def _many_bulges(n=400):
+    """A rotated, scaled ellipsoid with n small bulges and carvings scattered over it."""
+    d = untextured_cumulus(edge=0.1, density=4.0)
+    rng = np.random.default_rng(7)
+    obj = d["objects"][0]
+    obj["perturbations"] = [{"center": list(rng.uniform(-1.6, 1.6, 3) * [1.0, 0.8, 0.5]),
+                             "radii": list(rng.uniform(0.08, 0.3, 3)),
+                             "amplitude": float(rng.choice([-1.0, 0.6]) * rng.uniform(0.5, 2))}
+                            for _ in range(n)]
+    obj["matrix_world"] = trs((0.2, 0.1, 0.0), (1, 2, 3), 0.4, (1.1, 0.9, 1.0)).tolist()
+    return sc.validate(d, base_dir=EXAMPLES)
+
+
+def _inside_points(camera, obj, n, rng):
+    """Points in the object's world box that the camera sees, with F there (object space; inf
+    outside the object's clip box) and each perturbation's Q."""
+    lo, hi = obj.world_box()
+    p = lo + (hi - lo) * rng.random((n, 3))
+    px, py, t = camera.project(p)
+    seen = (px >= 0) & (px < camera.width) & (py >= 0) & (py < camera.height) & \
+        (t > camera.near) & (t < camera.far)
+    p, px, py, t = p[seen], px[seen], py[seen], t[seen]
+    q = obj.to_object(p)
+    F = np.where(obj.in_box(q), obj.F(q), np.inf)       # (outside its clip box: no medium)
+    Q = np.einsum("nk,k...->n...", np.stack([q[:, 0] ** 2, q[:, 1] ** 2, q[:, 2] ** 2,
+                                             q[:, 0] * q[:, 1], q[:, 0] * q[:, 2],
+                                             q[:, 1] * q[:, 2], q[:, 0], q[:, 1], q[:, 2],
+                                             np.ones(len(q))], axis=1), obj.pcoef.T) \
+        if obj.npert else np.zeros((len(q), 0))
+    return px, py, t, F, Q
+
+
+@pytest.mark.parametrize("build,size,root", [(_cumulus, (320, 180), "leaf tiles"),
+                                              (_cumulus, (1280, 720), "coarser"),
+                                              (_many_bulges, (320, 180), "coarser")])
+@pytest.mark.parametrize("share", [None, 2])
+def test_leaves_hold_every_inside_point_and_its_perturbations(build, size, root, share):
+    scene = build()
+    W, H = size
+    camera = Camera(scene["camera"], W, H)
+    cs = compile_scene(scene, EXAMPLES)
+    obj = cs.objects[0]
+    shares = [None] if share is None else [(k, share) for k in range(share)]
+    parts = [subdivide(camera, cs, leaf=16, share=s) for s in shares]
+    rng = np.random.default_rng(11)
+    px, py, t, F, Q = _inside_points(camera, obj, 20000, rng)
+    inside = np.nonzero(F < -1e-9)[0]
+    assert len(inside) > 500
+    found = np.zeros(len(px), dtype=bool)
+    for L in parts:
+        for c in range(len(L.x0)):
+            # the points in leaf c (inside the object or not: F is sampled all over a leaf)
+            m = np.nonzero((px >= L.x0[c]) & (px < L.x1[c]) & (py >= L.y0[c]) & (py < L.y1[c])
+                           & (t >= L.t0[c]) & (t <= L.t1[c]))[0]
+            if len(m) == 0:
+                continue
+            assert not found[m].any(), "leaves overlap"
+            found[m] = True
+            pairs = np.nonzero((L.pair_cell == c) & (L.pair_obj == 0))[0]
+            if len(pairs) == 0:
+                assert not (F[m] < -1e-9).any(), "a leaf holding inside points omits the object"
+                continue
+            live = L.trip_pert[L.trip_pair == pairs[0]]
+            dropped = np.setdiff1d(np.arange(obj.npert), live)
+            assert not (Q[np.ix_(m, dropped)] > 0).any(), \
+                "a perturbation whose support reaches a leaf's point was pruned there"
+    found = found[inside]
+    assert found.all(), f"{(~found).sum()} inside points lie in no leaf"
