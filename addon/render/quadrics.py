@@ -32,15 +32,15 @@ def coefficients_from_dict(d):
     return np.array([float(d.get(k, 0.0)) for k in COEFF_NAMES], dtype=np.float64)
 
 
+_A_INDEX = np.array([[0, 3, 4], [3, 1, 5], [4, 5, 2]])
+_A_SCALE = np.array([[1.0, 0.5, 0.5], [0.5, 1.0, 0.5], [0.5, 0.5, 1.0]])
+
+
 def matrix_parts(coef):
-    """(A, b, c) of a coefficient vector (..., 10)."""
+    """(A, b, c) of a coefficient vector (..., 10): A symmetric (..., 3, 3) (the cross terms
+    halved), b (..., 3), c (...)."""
     coef = np.asarray(coef, dtype=np.float64)
-    xx, yy, zz, xy, xz, yz, x, y, z, c = np.moveaxis(coef, -1, 0)
-    A = np.stack([np.stack([xx, xy / 2, xz / 2], -1),
-                  np.stack([xy / 2, yy, yz / 2], -1),
-                  np.stack([xz / 2, yz / 2, zz], -1)], -2)
-    b = np.stack([x, y, z], -1)
-    return A, b, c
+    return coef[..., _A_INDEX] * _A_SCALE, coef[..., 6:9], coef[..., 9]
 
 
 def coef_from_parts(A, b, c):
