@@ -328,13 +328,13 @@ class _Grid:
         out[S] = np.minimum(np.einsum("nc,nc->n", w, tau), TAU_CAP)
         if spread is not None:
             # the columns read at the same depth below their own entries (a corner without
-            # medium: transmittance 1)
-            T = np.where(m, np.exp(-tau), f32(1.0))
-            c0, c1, c2, c3 = T.T              # column by column (reductions over 4 are slow)
+            # medium: optical depth 0), their transmittances' spread from the least and the
+            # greatest optical depth (exp is monotone: two exponentials a lookup, not four)
+            c0, c1, c2, c3 = np.where(m, tau, f32(0.0)).T    # column by column (reductions
+            lo = np.minimum(np.minimum(c0, c1), np.minimum(c2, c3))   # over 4 are slow)
+            hi = np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
             # (those flagged untrusted above stay so)
-            spread[S] = np.where(spread[S] >= 1.0, f32(1.0),
-                                 np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
-                                 - np.minimum(np.minimum(c0, c1), np.minimum(c2, c3)))
+            spread[S] = np.where(spread[S] >= 1.0, f32(1.0), np.exp(-lo) - np.exp(-hi))
 
     def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1, share=None):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
