@@ -279,8 +279,8 @@ class _Grid:
         j = F["qtab"][q]                                     # (n, 4) table row of each corner
         txs = tx[S][:, None]
         tys = ty[S][:, None]
-        P = F["qpacked"][q]                                  # (n, 4, 4): e, eii, ejj, dk per corner
-        e = P[..., 0]
+        P = F["qpacked"][q]                                  # (n, 4, 4): e, eii, ejj, dk, by corner
+        e = P[:, 0]
         if spread is not None and self.entry_exact_cells is not None:
             # the entry surface interpolated between columns whose entries lie far apart (a
             # surface the light grazes) can be wrong by more than a cell near it: such lookups
@@ -294,10 +294,10 @@ class _Grid:
         wsum = np.maximum((w[:, 0] + w[:, 1]) + (w[:, 2] + w[:, 3]), f32(1e-30))
         cx = f32(0.5) * txs[:, 0] * (one - txs[:, 0])
         cy = f32(0.5) * tys[:, 0] * (one - tys[:, 0])
-        ebar = (np.einsum("nc,nc->n", w, e) - cx * np.einsum("nc,nc->n", w, P[..., 1])
-                - cy * np.einsum("nc,nc->n", w, P[..., 2])) / wsum
+        ebar = (np.einsum("nc,nc->n", w, e) - cx * np.einsum("nc,nc->n", w, P[:, 1])
+                - cy * np.einsum("nc,nc->n", w, P[:, 2])) / wsum
         d = fk[S] - ebar
-        dk = P[..., 3]
+        dk = P[:, 3]
         dmax = M * F["qdkmax"][q]
         bi = np.nonzero(d < 0)[0]
         if len(bi):
@@ -509,8 +509,9 @@ class _Grid:
         packed = np.stack([ek, second[0], second[1], dk], axis=1)[qj]
         packed[~qm] = (0.0, 0.0, 0.0, 1.0)
         self.fine = {"table": table.astype(np.float32).reshape(-1), "offset": offset,
-                     "qrow": qrow, "qtab": qj, "qmask": qm.astype(np.float32),
-                     "qpacked": packed.astype(np.float32),
+                     "qrow": qrow, "qtab": qj.astype(np.int32), "qmask": qm.astype(np.float32),
+                     # each field's four corners side by side (the gathers' rows stay whole)
+                     "qpacked": np.ascontiguousarray(np.swapaxes(packed, 1, 2), dtype=np.float32),
                      "qoffset": np.where(qm, offset[qj], 0.0).astype(np.float32),
                      "qdkmax": np.where(qm, dk[qj], 0.0).max(axis=1).astype(np.float32),
                      "qpre": np.where(qm, table[qj, 0], 0.0).astype(np.float32)}
