@@ -55,11 +55,12 @@ def _inside_points(camera, obj, n, rng):
     return px, py, t, F, Q
 
 
-@pytest.mark.parametrize("build,size,root", [(_cumulus, (320, 180), "leaf tiles"),
-                                              (_cumulus, (1280, 720), "coarser"),
-                                              (_many_bulges, (320, 180), "coarser")])
-@pytest.mark.parametrize("share", [None, 2])
-def test_leaves_hold_every_inside_point_and_its_perturbations(build, size, root, share):
+@pytest.mark.parametrize("build,size", [(_cumulus, (320, 180)), (_cumulus, (1280, 720)),
+                                        (_many_bulges, (320, 180))],
+                         ids=["12-bulges-leaf-tile-roots", "12-bulges-coarser-roots",
+                              "400-bulges-coarser-roots"])
+@pytest.mark.parametrize("share", [None, 2], ids=["whole", "worker-shares"])
+def test_leaves_hold_every_inside_point_and_its_perturbations(build, size, share):
     scene = build()
     W, H = size
     camera = Camera(scene["camera"], W, H)

@@ -279,7 +279,7 @@ class _Grid:
         j = F["qtab"][q]                                     # (n, 4) table row of each corner
         txs = tx[S][:, None]
         tys = ty[S][:, None]
-        P = F["qpacked"][q]                                  # (n, 4, 4): e, eii, ejj, dk, by corner
+        P = F["qpacked"][q]                 # (n, 4 fields, 4 corners): e, eii, ejj, dk
         e = P[:, 0]
         if spread is not None and self.entry_exact_cells is not None:
             # the entry surface interpolated between columns whose entries lie far apart (a
@@ -330,8 +330,9 @@ class _Grid:
             # the columns read at the same depth below their own entries (a corner without
             # medium: optical depth 0), their transmittances' spread from the least and the
             # greatest optical depth (exp is monotone: two exponentials a lookup, not four)
-            c0, c1, c2, c3 = np.where(m, tau, f32(0.0)).T    # column by column (reductions
-            lo = np.minimum(np.minimum(c0, c1), np.minimum(c2, c3))   # over 4 are slow)
+            # (column by column: reductions over 4 are slow)
+            c0, c1, c2, c3 = np.where(m, tau, f32(0.0)).T
+            lo = np.minimum(np.minimum(c0, c1), np.minimum(c2, c3))
             hi = np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
             # (those flagged untrusted above stay so)
             spread[S] = np.where(spread[S] >= 1.0, f32(1.0), np.exp(-lo) - np.exp(-hi))

@@ -1084,14 +1084,13 @@ class _Renderer:
         ray_hi = np.max([coeffs[oi].clip1 for oi in vids], axis=0)
         ptr[ray_hi <= ray_lo] = end[ray_hi <= ray_lo]
         t_stop = np.minimum(t_stop, ray_hi)
-        C = STEPS_PER_PASS
-        # each ray's last piece bounds (below): the interval they were made in, the pieces'
-        # edges, where they would have ended without the interval's end, and the extinction
-        # each piece can hold
+        # each ray's last piece bounds of a normal pass (below): the interval they were made
+        # in, the pieces' edges, where they would have ended without the interval's end, and
+        # the extinction each piece can hold
         pc_e = np.full(n, -1, dtype=np.int64)
-        pc_edges = np.zeros((n, C + 1))
+        pc_edges = np.zeros((n, STEPS_PER_PASS + 1))
         pc_end = np.zeros(n)
-        pc_sig = np.zeros((n, C))
+        pc_sig = np.zeros((n, STEPS_PER_PASS))
 
         def plan_pieces(pe, sig_p, a_, end_, dl, grow_c, C):
             """(none, start, within, cap) of pieces pe / sig_p for rays at a_: whether no piece

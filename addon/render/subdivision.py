@@ -83,9 +83,12 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     # pruning pays for itself (a worker's share of the 320x180 target cloud, 12 bulges: 15 root
     # tiles 6.98 ms, 240 5.60 ms; 1280x720 26.1 -> 19.3 ms; the cloud of 1000 bulges: 15 root
     # tiles 25.6 ms, 60 29.9 ms)
+    def tiles(k):
+        size = leaf << k
+        return -(-W // size) * -(-H // size)
     k = max(0, int(math.ceil(math.log2(max(W, H) / (leaf * 8.0)))))
     limit = min(ROOT_TILES, ROOT_TRIPLES / max(1, sum(o.npert for o in objs)))
-    while k > 0 and -(-W // (leaf << (k - 1))) * -(-H // (leaf << (k - 1))) <= limit:
+    while k > 0 and tiles(k - 1) <= limit:
         k -= 1
     root = leaf * (1 << k)
     xs = np.arange(0, W, root)
