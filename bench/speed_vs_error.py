@@ -70,6 +70,11 @@ FAST_RUNS = 9          # renders faster than FAST_BUDGET / runs get up to this m
 FAST_BUDGET = 0.6      # seconds
 
 
+def run_count(runs, secs):
+    """How many runs a render of secs gets: runs, or up to FAST_RUNS within FAST_BUDGET."""
+    return max(runs, min(FAST_RUNS, int(FAST_BUDGET / max(secs, 1e-9))))
+
+
 def timed_render(scene, runs, slow):
     """(median seconds, result, runs) of `runs` renders; one run when the first is slower than
     slow; more, up to FAST_RUNS, as many as take FAST_BUDGET seconds at the faster of the first
@@ -84,7 +89,7 @@ def timed_render(scene, runs, slow):
         if times[0] > slow:
             break
         if len(times) == 2:
-            n = max(runs, min(FAST_RUNS, int(FAST_BUDGET / max(min(times), 1e-9))))
+            n = run_count(runs, min(times))
     return statistics.median(times), res, len(times)
 
 
@@ -344,8 +349,7 @@ def main(argv=None):
             nr = 1
             if secs < 1.0 and cfg["runs"] > 1:
                 ts = [secs]
-                # as many runs as timed_render gives a render of that length
-                for _ in range(max(cfg["runs"], min(FAST_RUNS, int(FAST_BUDGET / secs))) - 1):
+                for _ in range(run_count(cfg["runs"], secs) - 1):
                     t = time.perf_counter()
                     naive.Naive(base_sc, scenes.BASE_DIR).render(hstep)
                     ts.append(time.perf_counter() - t)

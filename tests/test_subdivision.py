@@ -8,6 +8,7 @@ import os
 import numpy as np
 import pytest
 
+from fclouds import quadrics as qd
 from fclouds import scene as sc
 from fclouds.camera import Camera
 from fclouds.objects import compile_scene
@@ -47,11 +48,7 @@ def _inside_points(camera, obj, n, rng):
     p, px, py, t = p[seen], px[seen], py[seen], t[seen]
     q = obj.to_object(p)
     F = np.where(obj.in_box(q), obj.F(q), np.inf)       # (outside its clip box: no medium)
-    Q = np.einsum("nk,k...->n...", np.stack([q[:, 0] ** 2, q[:, 1] ** 2, q[:, 2] ** 2,
-                                             q[:, 0] * q[:, 1], q[:, 0] * q[:, 2],
-                                             q[:, 1] * q[:, 2], q[:, 0], q[:, 1], q[:, 2],
-                                             np.ones(len(q))], axis=1), obj.pcoef.T) \
-        if obj.npert else np.zeros((len(q), 0))
+    Q = qd.evaluate(obj.pcoef, q) if obj.npert else np.zeros((len(q), 0))
     return px, py, t, F, Q
 
 

@@ -1586,6 +1586,8 @@ class _Renderer:
             L = bnd[:, 1:] - bnd[:, :-1]
             tau = sg * (L * np.take(ctx["dlen"], rows)[:, None]).astype(f32)
             lit = sg > 0
+            T0 = ctx["film"].T[rows][:, None]             # each ray's at the pass's start
+            ctau = np.cumsum(tau, axis=1)                 # and its optical depth through the pass
             if st.eps > 0 and C > 2:
                 # a ray stops once its transmittance is below epsilon, but a pass's steps are
                 # sampled together: the steps after the one the ray entered below it add at
@@ -1593,8 +1595,7 @@ class _Renderer:
                 # decay correction of the step before it is the same).  A sixth of the dense
                 # target's (sigma0 200) samples at tolerance 0.01
                 # (the transmittance at the start of step k - 1, for k >= 2)
-                T_prev = ctx["film"].T[rows][:, None] * np.exp(-np.cumsum(tau[:, :-2], axis=1))
-                lit[:, 2:] &= T_prev >= st.eps
+                lit[:, 2:] &= T0 * np.exp(-ctau[:, :-2]) >= st.eps
             lit = np.flatnonzero(lit)
             # each sample's weight in the image: the camera's transmittance to the step's
             # middle (this volume's steps only: others sharing the pass would lower it).  The
@@ -1603,7 +1604,7 @@ class _Renderer:
             # sigma0 200, at tolerance 0.01: 46 % fewer exact rays, 0.33 -> 0.44 % error)
             wt = None
             if rig.exact is not None and len(lit):
-                wt = ctx["film"].T[rows][:, None] * np.exp(f32(0.5) * tau - np.cumsum(tau, axis=1))
+                wt = T0 * np.exp(f32(0.5) * tau - ctau)
             S.reshape(-1, 3)[lit] = rig.inscatter_rays(
                 ctx["origins"], ctx["dirs"], ctx["film"].udirs, np.take(rows, lit // C),
                 np.take(tl, lit), *obj.phase, cache=ctx.setdefault("light_cache", {}),
@@ -1614,7 +1615,7 @@ class _Renderer:
             # where the step has no sampled neighbour).  Only on rays where a step's midpoint
             # error (tau^2 / 24 relative, times the ray's transmittance) could reach a quarter of
             # the tolerance
-            need = np.nonzero((tau * tau).max(axis=1) * ctx["film"].T[rows] > 6.0 * st.tol)[0] \
+            need = np.nonzero((tau * tau).max(axis=1) * T0[:, 0] > 6.0 * st.tol)[0] \
                 if C > 1 and len(lit) else []
             if len(need):
                 tn = tl[need]

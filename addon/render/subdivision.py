@@ -41,6 +41,12 @@ def tile_owner(tx, ty, n):
     return (tx + ty) % n
 
 
+def _in_share(x0, y0, size, leaf, share):
+    """Whether cells (x0, y0, size) stay in worker share[0]'s share of share[1]: those wider
+    than a leaf tile (their leaves may be anyone's) and the tiles tile_owner gives it."""
+    return (size > leaf) | (tile_owner(x0 // leaf, y0 // leaf, share[1]) == share[0])
+
+
 def _cell_world_lengths(camera, size, t0, t1):
     lateral = camera.lateral_size(size, 0.5 * (t0 + t1))
     return lateral, (t1 - t0)
@@ -98,7 +104,7 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     y0 = gy.ravel().astype(np.int64)
     size = np.full(x0.shape, root, dtype=np.int64)
     if share is not None:
-        mine = (size > leaf) | (tile_owner(x0 // leaf, y0 // leaf, share[1]) == share[0])
+        mine = _in_share(x0, y0, size, leaf, share)
         x0, y0, size = x0[mine], y0[mine], size[mine]
     t0 = np.full(x0.shape, t_lo)
     t1 = np.full(x0.shape, t_hi)
@@ -234,7 +240,7 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
         cdl = dlevel[parent] + np.where(ss, 0, 1)
         inside = (cx0 < W) & (cy0 < H)
         if share is not None:
-            inside &= (csize > leaf) | (tile_owner(cx0 // leaf, cy0 // leaf, share[1]) == share[0])
+            inside &= _in_share(cx0, cy0, csize, leaf, share)
         child_ids = np.full(len(parent), -1, dtype=np.int64)
         child_ids[inside] = np.arange(inside.sum())
         parent, which = parent[inside], which[inside]
