@@ -89,3 +89,45 @@ def test_leaves_hold_every_inside_point_and_its_perturbations(build, size, share
                 "a perturbation whose support reaches a leaf's point was pruned there"
     found = found[inside]
     assert found.all(), f"{(~found).sum()} inside points lie in no leaf"
+
+
+def _shell():
+    """A thin shell: an ellipsoid carved by one big dent (a single perturbation: the root's depth
+    splits are made at once, several deep)."""
+    d = untextured_cumulus(edge=0.05, density=1.5)
+    d["objects"][0]["perturbations"] = [{"center": [0.0, 0.0, 0.0], "radii": [1.85, 1.35, 0.87],
+                                         "amplitude": 40.0}]
+    return sc.validate(d, base_dir=EXAMPLES)
+
+
+def _leaf_rows(L):
+    """Each leaf as (x0, y0, x1, y1, t0, t1, F bounds, live perturbations), sorted."""
+    rows = []
+    for c in range(len(L.x0)):
+        p = np.nonzero(L.pair_cell == c)[0]
+        rows.append((int(L.x0[c]), int(L.y0[c]), int(L.x1[c]), int(L.y1[c]), float(L.t0[c]),
+                     float(L.t1[c]), tuple(L.pair_lo[p]), tuple(L.pair_hi[p]),
+                     tuple(tuple(sorted(L.trip_pert[L.trip_pair == q])) for q in p)))
+    return sorted(rows)
+
+
+@pytest.mark.parametrize("build", [_shell, _cumulus], ids=["shell-1-bulge", "cumulus-12-bulges"])
+@pytest.mark.parametrize("share", [None, (0, 2), (1, 2)], ids=["whole", "worker-0", "worker-1"])
+def test_root_depth_splits_made_at_once_give_the_leaves_of_splitting_level_by_level(
+        build, share, monkeypatch):
+    """The root cells' first depth splits, made before any bound (subdivision.ROOT_CELLS), yield
+    exactly the leaves -- cells, F bounds, live perturbations -- that splitting one level at a
+    time does: the renderer's image does not depend on them."""
+    from fclouds import subdivision
+    scene = build()
+    camera = Camera(scene["camera"], 320, 180)
+    cs = compile_scene(scene, EXAMPLES)
+    stats = {}
+    at_once = subdivide(camera, cs, leaf=16, share=share, stats=stats)
+    monkeypatch.setattr(subdivision, "ROOT_CELLS", 0)
+    stats1 = {}
+    by_level = subdivide(camera, cs, leaf=16, share=share, stats=stats1)
+    assert len(at_once.x0) > 50
+    assert _leaf_rows(at_once) == _leaf_rows(by_level)
+    if build is _shell:          # the splits were made at once: fewer levels of bounds
+        assert stats["cells_visited"] != stats1["cells_visited"]

@@ -12,6 +12,8 @@ Cells are processed breadth first, all cells of a level at once (numpy), and spl
 screen (2 x 2) or in depth (2), whichever is larger in world units, until the tiles reach the leaf
 size and the cells are about as deep as they are wide (voxels grow with depth, as in the seed).
 Cells whose objects are all entirely inside are not split in depth: their content is known.
+The root cells' first depth splits, which every cell deeper than wide takes, are made at once
+before any bound (each level's numpy calls cost about a millisecond).
 Depth ranges start at the near plane, so no cell crosses the eye plane.
 """
 
@@ -32,6 +34,7 @@ class Leaves:
 
 ROOT_TILES = 256
 ROOT_TRIPLES = 4096
+ROOT_CELLS = 1024
 
 
 def tile_owner(tx, ty, n):
@@ -50,6 +53,13 @@ def _in_share(x0, y0, size, leaf, share):
 def _cell_world_lengths(camera, size, t0, t1):
     lateral = camera.lateral_size(size, 0.5 * (t0 + t1))
     return lateral, (t1 - t0)
+
+
+def _depth_mid(camera, t0, t1):
+    """Where cells [t0, t1] split in depth: at the geometric mean when the range is wide
+    (perspective), else the middle."""
+    geo = camera.perspective & (t1 > 1.5 * t0) & (t0 > 0)
+    return np.where(geo, np.sqrt(np.maximum(t0 * t1, 0.0)), 0.5 * (t0 + t1))
 
 
 def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, cancel=None,
@@ -108,15 +118,40 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
         x0, y0, size = x0[mine], y0[mine], size[mine]
     t0 = np.full(x0.shape, t_lo)
     t1 = np.full(x0.shape, t_hi)
+    dlevel = np.zeros(len(x0), dtype=np.int64)
+    # the root cells' first depth splits at once: a cell deeper than wide (and than min_depth)
+    # is split in depth at the next level unless it is culled or all its objects fill it, so
+    # such splits are made before any bound is computed while the cells number at most
+    # ROOT_CELLS and ROOT_TRIPLES perturbation-cell pairs (each level costs about 1 ms of numpy
+    # calls: the wispy shell's share went through 5 levels of 120 to 346 cells).  A culled
+    # cell's slices are culled in their turn; a filled one's slices are leaves the march merges
+    # again along depth (_marched_volumes)
+    cap = min(ROOT_CELLS, ROOT_TRIPLES / max(1, sum(o.npert for o in objs)))
+    while True:
+        lateral, depth = _cell_world_lengths(camera, size, t0, t1)
+        want = depth > np.maximum(lateral, min_depth)
+        nw = int(want.sum())
+        if nw == 0 or len(x0) + nw > cap:
+            break
+        nch = np.where(want, 2, 1)
+        parent = np.repeat(np.arange(len(x0)), nch)
+        second = np.zeros(len(parent), dtype=bool)
+        second[1:] = parent[1:] == parent[:-1]
+        pt0, pt1 = t0[parent], t1[parent]
+        mid = _depth_mid(camera, pt0, pt1)
+        split = want[parent]
+        t0 = np.where(split & second, mid, pt0)
+        t1 = np.where(split & ~second, mid, pt1)
+        x0, y0, size = x0[parent], y0[parent], size[parent]
+        dlevel = dlevel[parent] + split
     C = len(x0)
     # pairs: every object in every root cell; triples: every perturbation of each pair
     pair_cell = np.repeat(np.arange(C), len(objs))
     pair_obj = np.tile(np.arange(len(objs)), C)
     npert = np.array([o.npert for o in objs])
     trip_pair = np.repeat(np.arange(len(pair_cell)), npert[pair_obj])
-    trip_pert = np.concatenate([np.arange(npert[o]) for o in pair_obj]) if len(trip_pair) else \
-        np.zeros(0, dtype=np.int64)
-    dlevel = np.zeros(C, dtype=np.int64)
+    cnt = npert[pair_obj]
+    trip_pert = np.arange(len(trip_pair)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
 
     cam_to_obj = [o.Minv @ camera.camera_to_world for o in objs]
     edge = np.array([o.edge for o in objs])
@@ -232,9 +267,7 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
         cy0 = y0[parent] + np.where(ss, (which // 2) * half, 0)
         csize = np.where(ss, half, size[parent])
         pt0, pt1 = t0[parent], t1[parent]
-        # depth split at the geometric mean when the range is wide (perspective), else the middle
-        geo = camera.perspective & (pt1 > 1.5 * pt0) & (pt0 > 0)
-        mid = np.where(geo, np.sqrt(np.maximum(pt0 * pt1, 0.0)), 0.5 * (pt0 + pt1))
+        mid = _depth_mid(camera, pt0, pt1)
         ct0 = np.where(ss, pt0, np.where(which == 0, pt0, mid))
         ct1 = np.where(ss, pt1, np.where(which == 0, mid, pt1))
         cdl = dlevel[parent] + np.where(ss, 0, 1)
