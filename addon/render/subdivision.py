@@ -179,7 +179,8 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
             cmin = co.min(axis=1)
             cmax = co.max(axis=1)
             outside = np.any((cmax < o.box[0]) | (cmin > o.box[1]), axis=1)
-            blo, bhi = o.forms.cell_range(co, index=np.zeros(len(sel), dtype=np.int64))
+            blo, bhi = o.forms.cell_range(lambda: co, index=np.zeros(len(sel), dtype=np.int64),
+                                          box=(cmin, cmax))
             lo[sel], hi[sel] = blo, bhi
             alive[sel] &= ~outside
             if o.npert:
