@@ -117,7 +117,9 @@ def test_root_depth_splits_made_at_once_give_the_leaves_of_splitting_level_by_le
         build, share, monkeypatch):
     """The root cells' first depth splits, made before any bound (subdivision.ROOT_CELLS), yield
     exactly the leaves -- cells, F bounds, live perturbations -- that splitting one level at a
-    time does: the renderer's image does not depend on them."""
+    time does where no slice they make is filled by its objects (a filled cell is not split
+    level by level; its slices hold the same medium, and the march merges them again).  The
+    shares' cells together are the whole render's: tests/test_parallel.py."""
     from fclouds import subdivision
     scene = build()
     camera = Camera(scene["camera"], 320, 180)

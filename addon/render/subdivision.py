@@ -113,9 +113,6 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     x0 = gx.ravel().astype(np.int64)
     y0 = gy.ravel().astype(np.int64)
     size = np.full(x0.shape, root, dtype=np.int64)
-    if share is not None:
-        mine = _in_share(x0, y0, size, leaf, share)
-        x0, y0, size = x0[mine], y0[mine], size[mine]
     t0 = np.full(x0.shape, t_lo)
     t1 = np.full(x0.shape, t_hi)
     dlevel = np.zeros(len(x0), dtype=np.int64)
@@ -125,8 +122,10 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     # ROOT_CELLS and ROOT_TRIPLES perturbation-cell pairs (each level costs about 1 ms of numpy
     # calls: the wispy shell's share went through 5 levels of 120 to 346 cells).  A culled
     # cell's slices are culled in their turn; a filled one's slices are leaves the march merges
-    # again along depth (_marched_volumes)
-    cap = min(ROOT_CELLS, ROOT_TRIPLES / max(1, sum(o.npert for o in objs)))
+    # again along depth (_marched_volumes).  Counted over the whole render's root cells, not a
+    # worker's share of them, so that the shares' cells stay exactly the whole render's: the
+    # budget is twice that, each of two workers' half
+    cap = 2 * min(ROOT_CELLS, ROOT_TRIPLES / max(1, sum(o.npert for o in objs)))
     while True:
         lateral, depth = _cell_world_lengths(camera, size, t0, t1)
         want = depth > np.maximum(lateral, min_depth)
@@ -144,6 +143,10 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
         t1 = np.where(split & ~second, mid, pt1)
         x0, y0, size = x0[parent], y0[parent], size[parent]
         dlevel = dlevel[parent] + split
+    if share is not None:
+        mine = _in_share(x0, y0, size, leaf, share)
+        x0, y0, size, t0, t1, dlevel = x0[mine], y0[mine], size[mine], t0[mine], t1[mine], \
+            dlevel[mine]
     C = len(x0)
     # pairs: every object in every root cell; triples: every perturbation of each pair
     pair_cell = np.repeat(np.arange(C), len(objs))
