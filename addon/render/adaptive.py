@@ -6,7 +6,7 @@ tolerance of ``MIN_TOLERANCE`` or more the renderer traces, tile by tile, a latt
 first -- the even columns and rows of each leaf tile and its last column and row, so that a tile
 depends on no other -- and every other pixel of the tile lies between two lattice pixels (an odd
 column or row) or four (both).  Such a pixel is traced too where its lattice neighbours
-disagree by more than ``theta(tolerance)`` (2 x the tolerance, at most 0.25):
+disagree by more than ``theta(tolerance)`` (2 x the tolerance, at most ``THETA_MAX``, 0.5):
 
 * in colour, by more than theta times their mean brightness (at least a quarter of the mean
   brightness of the tile's lattice, so the dark sky over a dim cloud is not held to a
@@ -45,11 +45,16 @@ import numpy as np
 
 from .quadrics import box_corners
 
-__all__ = ["MIN_TOLERANCE", "SMALL_FEATURE_PX", "theta", "lattice", "refine_and_fill",
+__all__ = ["MIN_TOLERANCE", "THETA_MAX", "SMALL_FEATURE_PX", "theta", "lattice", "refine_and_fill",
            "small_feature_tiles"]
 
 #: the loosest tolerance that traces every pixel
 MIN_TOLERANCE = 0.02
+#: the largest disagreement theta allows (0.25 before 871f99a: at the loosest tolerances the
+#: noise of long steps made lattice neighbours disagree, and more pixels were traced than at
+#: tighter ones -- the cloud of 1000 bulges 8614 rays at tolerance 0.5 against 6715 at 0.1,
+#: 8 % more time -- for nothing: each scene stayed as far within those tolerances)
+THETA_MAX = 0.5
 #: an object or perturbation support whose screen box is narrower than this (pixels) could fall
 #: between lattice pixels: the tiles it covers trace every pixel
 SMALL_FEATURE_PX = 8.0
@@ -57,7 +62,7 @@ SMALL_FEATURE_PX = 8.0
 
 def theta(tol):
     """The relative disagreement between lattice neighbours above which a pixel is traced."""
-    return float(min(2.0 * tol, 0.25))
+    return float(min(2.0 * tol, THETA_MAX))
 
 
 def _extent(tiles_x0, tiles_y0, leaf, W, H):
