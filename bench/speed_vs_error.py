@@ -67,7 +67,7 @@ def err_metric(img, ref):
 
 
 FAST_RUNS = 9          # renders faster than FAST_BUDGET / runs get up to this many runs
-# seconds (0.6 before 871f99a: a median of 3 renders of 0.2-0.5 s moved with one slow moment,
+# seconds (0.6 until 871f99a: a median of 3 renders of 0.2-0.5 s moved with one slow moment,
 # and the sweeps' times did not always fall as the tolerance grew: the fog cloud at tolerance
 # 0.05 0.41 / 0.51 s against 0.36 / 0.37 s at 0.03 in two full runs, 0.28 against 0.32 s alone)
 FAST_BUDGET = 1.5

@@ -50,7 +50,7 @@ __all__ = ["MIN_TOLERANCE", "THETA_MAX", "SMALL_FEATURE_PX", "theta", "lattice",
 
 #: the loosest tolerance that traces every pixel
 MIN_TOLERANCE = 0.02
-#: the largest disagreement theta allows (0.25 before 871f99a: at the loosest tolerances the
+#: the largest disagreement theta allows (0.25 until ce7e08d: at the loosest tolerances the
 #: noise of long steps made lattice neighbours disagree, and more pixels were traced than at
 #: tighter ones -- the cloud of 1000 bulges 8614 rays at tolerance 0.5 against 6715 at 0.1,
 #: 8 % more time -- for nothing: each scene stayed as far within those tolerances)
