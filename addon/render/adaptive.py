@@ -53,7 +53,7 @@ MIN_TOLERANCE = 0.02
 #: the largest disagreement theta allows (0.25 until ce7e08d: at the loosest tolerances the
 #: noise of long steps made lattice neighbours disagree, and more pixels were traced than at
 #: tighter ones -- the cloud of 1000 bulges 8614 rays at tolerance 0.5 against 6715 at 0.1,
-#: 8 % more time -- for nothing: each scene stayed as far within those tolerances)
+#: 8 % more time; at 0.5 every benchmark scene's error moved by 0.1 % or less, to 8.3 % at most)
 THETA_MAX = 0.5
 #: an object or perturbation support whose screen box is narrower than this (pixels) could fall
 #: between lattice pixels: the tiles it covers trace every pixel
