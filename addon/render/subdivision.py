@@ -102,8 +102,10 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     def tiles(k):
         size = leaf << k
         return -(-W // size) * -(-H // size)
+    npert = np.array([o.npert for o in objs])
+    pair_limit = ROOT_TRIPLES / max(1, int(npert.sum()))     # root cells the pairs allow
     k = max(0, int(math.ceil(math.log2(max(W, H) / (leaf * 8.0)))))
-    limit = min(ROOT_TILES, ROOT_TRIPLES / max(1, sum(o.npert for o in objs)))
+    limit = min(ROOT_TILES, pair_limit)
     while k > 0 and tiles(k - 1) <= limit:
         k -= 1
     root = leaf * (1 << k)
@@ -125,7 +127,7 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     # again along depth (_marched_volumes).  Counted over the whole render's root cells, not a
     # worker's share of them, so that the shares' cells stay exactly the whole render's: the
     # budget is twice that, each of two workers' half
-    cap = 2 * min(ROOT_CELLS, ROOT_TRIPLES / max(1, sum(o.npert for o in objs)))
+    cap = 2 * min(ROOT_CELLS, pair_limit)
     while True:
         lateral, depth = _cell_world_lengths(camera, size, t0, t1)
         want = depth > np.maximum(lateral, min_depth)
@@ -151,7 +153,6 @@ def subdivide(camera, cscene, leaf=8, max_levels=48, stats=None, min_depth=0.0, 
     # pairs: every object in every root cell; triples: every perturbation of each pair
     pair_cell = np.repeat(np.arange(C), len(objs))
     pair_obj = np.tile(np.arange(len(objs)), C)
-    npert = np.array([o.npert for o in objs])
     trip_pair = np.repeat(np.arange(len(pair_cell)), npert[pair_obj])
     cnt = npert[pair_obj]
     trip_pert = np.arange(len(trip_pair)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
