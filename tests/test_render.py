@@ -464,15 +464,16 @@ def test_image_does_not_depend_on_threads_or_batches(monkeypatch, extra):
 
 
 def test_dense_cloud_image_does_not_depend_on_threads_or_batches(monkeypatch):
-    """The untextured cumulus at sigma0 200: the few rays still marching after several passes
+    """The untextured cumulus at sigma0 1000: the few rays still marching after several passes
     (grazing its fringe, deep in its skin) take longer passes by their own count of passes, so
     which rays a batch or a worker holds may not change them.  Truth: one thread, one batch;
-    against two threads with batches of 256 rays and two worker processes."""
+    against two threads with batches of 256 rays and two worker processes.  (At sigma0 200, since
+    its steps may hold TAU_STEP_GROWTH times the optical depth, no ray needs that many passes.)"""
     import os
     from fclouds import renderer as rmod
     from reference import untextured_cumulus
     base = os.path.join(os.path.dirname(os.path.dirname(os.path.abspath(__file__))), "examples")
-    d = untextured_cumulus(edge=0.25, density=200.0)
+    d = untextured_cumulus(edge=0.25, density=1000.0)
     d["camera"]["width"], d["camera"]["height"] = 96, 54
     results = []
     for threads, per_batch, parallel in ((1, 16384, "threads"), (2, 256, "threads"),

@@ -191,3 +191,54 @@ def test_decay_factor_ramp_is_the_steps_exact_integral():
                                    np.zeros(n, dtype=np.float32))
     np.testing.assert_allclose(flat, zscan.decay_factor(beta.astype(np.float32),
                                                         tau.astype(np.float32)), rtol=1e-4)
+
+
+def test_decay_factor_ramp_with_a_curved_exponent_is_the_steps_exact_integral():
+    """The source exp(-beta (x - 1/2) - kappa (x - 1/2)^2) (|kappa| <= 4, clamped as documented)
+    against a step whose extinction ramps: its weight sigma(x) exp(-tau(x)), relative to the
+    weight alone, by a 20000-point midpoint rule; kappa None is kappa 0."""
+    rng = np.random.default_rng(8)
+    n = 400
+    beta = rng.uniform(-5, 5, n)
+    tau = np.concatenate([rng.uniform(0, 8, n - 2), [0.0, 8.0]])
+    r = rng.uniform(-2, 2, n)
+    kappa = np.concatenate([rng.uniform(-5, 5, n - 2), [4.0, -4.0]])
+    x = (np.arange(20000) + 0.5) / 20000
+    y = x - 0.5
+    b, t, rr, k = (v[:, None] for v in (np.clip(beta, -4, 4), tau, r, np.clip(kappa, -4, 4)))
+    w = (1 + rr * y) * np.exp(-t * (x + 0.5 * rr * (x * x - x)))
+    want = (w * np.exp(-b * y - k * y * y)).mean(axis=1) / w.mean(axis=1)
+    f32 = np.float32
+    got = zscan.decay_factor_ramp(beta.astype(f32), tau.astype(f32), r.astype(f32), kappa.astype(f32))
+    assert got.dtype == np.float32
+    np.testing.assert_allclose(got, want, rtol=2e-4)
+    np.testing.assert_allclose(zscan.decay_factor_ramp(beta.astype(f32), tau.astype(f32), r.astype(f32)),
+                               zscan.decay_factor_ramp(beta.astype(f32), tau.astype(f32), r.astype(f32),
+                                                       np.zeros(n, dtype=f32)), rtol=1e-6)
+
+
+def test_decay_rates_and_their_slope_follow_a_curved_log_light():
+    """ln q = c - a t - g t^2 / 2 sampled at uneven positions: the rate (mean of the forward and
+    backward differences) at a sample between two sampled neighbours is a + g t + g (h_f - h_b)
+    / 4 (h_f, h_b: the spacings to them), its slope is g exactly (the parabola through three samples); at the ends
+    and next to an unsampled step (q = 0) the slope is 0 and the rate one-sided."""
+    rng = np.random.default_rng(9)
+    m, C = 50, 8
+    a = rng.uniform(-3, 3, (m, 1))
+    g = rng.uniform(-20, 20, (m, 1))
+    pos = np.cumsum(rng.uniform(0.02, 0.1, (m, C)), axis=1)
+    q = np.exp(1.0 - a * pos - 0.5 * g * pos * pos)
+    q[:5, 4] = 0.0                                    # an unsampled step
+    rate, cnt, slope = zscan.decay_rates(pos.astype(np.float32), q.astype(np.float32))
+    inner = np.zeros((m, C), dtype=bool)
+    inner[:, 1:-1] = True
+    inner[:5, 3:6] = False
+    np.testing.assert_allclose(slope[inner], np.broadcast_to(g, (m, C))[inner], rtol=2e-2, atol=0.05)
+    assert np.all(slope[~inner] == 0)
+    hf = np.zeros((m, C))
+    hb = np.zeros((m, C))
+    hf[:, :-1] = pos[:, 1:] - pos[:, :-1]
+    hb[:, 1:] = hf[:, :-1]
+    want = a + g * pos + 0.25 * g * (hf - hb)
+    np.testing.assert_allclose(rate[inner], want[inner], rtol=2e-2, atol=0.02)
+    assert np.all(cnt[inner] == 2)

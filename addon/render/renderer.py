@@ -47,7 +47,8 @@ EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of t
 ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries differ by more: exact
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
-SHADOW_EDGE_SUBSTEPS = 4        # light samples across a step a hard shadow's edge crosses
+TAU_STEP_GROWTH = 3.0           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
+SHADOW_EDGE_SUBSTEPS = 16       # light samples across a step a hard shadow's edge crosses
 
 
 class RenderResult:
@@ -112,9 +113,17 @@ class _Settings:
         # holding more, the light's decay is more than one exponential follows (a dense sphere
         # lit from the side, tests/test_render_lighting.py, erred 12.5 % at tolerance 0.1 with
         # 4 a step, 2.2 % with 2); at the loosest tolerances the cap would only cost (it made
-        # the sigma0 4 target 1.46x slower at tolerance 0.5, its error 2.6 % of the 50 % allowed)
-        self.tau_step = (min(0.4 * math.sqrt(self.tol / 1e-3),
-                             2.0 * math.sqrt(max(self.tol, 0.1) / 0.1)) if self.lit else None)
+        # the sigma0 4 target 1.46x slower at tolerance 0.5, its error 2.6 % of the 50 % allowed).
+        # Since the decay's exponent follows its curvature too and a shadow's edge is found
+        # between samples wherever their light falls by half, that is TAU_STEP_GROWTH times as
+        # much from tolerance 0.01 on (1x at 0.003 and finer, geometric in between): the dense
+        # target (sigma0 200) 30 % faster at 0.01, 0.41 -> 0.49 % error; the side-lit spheres'
+        # hardest case, the hard-edged sigma 200 one, 0.31 -> 0.59 % at 0.01 (1.05 % with 4x)
+        grow = TAU_STEP_GROWTH ** min(max(math.log(self.tol / 0.003) / math.log(0.01 / 0.003),
+                                          0.0), 1.0)
+        self.tau_step = (grow * min(0.4 * math.sqrt(self.tol / 1e-3),
+                                    2.0 * math.sqrt(max(self.tol, 0.1) / 0.1))
+                         if self.lit else None)
 
     def object_step(self, obj):
         """World step along rays for one object, from the tolerance.
@@ -1441,16 +1450,39 @@ class _Renderer:
         self.stats["samples"] += len(r_) * M
         S[r_, c_] = Ssub.mean(axis=1).astype(np.float32)
 
-    def _shadow_edges(self, obj, rows, tl, bnd, sg, S, ctx, rig):
+    @staticmethod
+    def _extinction_ramp(obj, band, m, sub, C):
+        """The extinction's linear ramp across each of the C steps of rows sub (of a pass of m
+        rows) in a soft edge's band, sigma(x) = mean (1 + r (x - 1/2)), r from the soft factor
+        at the step's ends against its mean (0 outside the band); (len(sub), C) float32."""
+        f32 = np.float32
+        ramp = np.zeros((len(sub), C), dtype=f32)
+        if band is None:
+            return ramp
+        bp, Fbp, spp = band
+        at = np.full(m, -1, dtype=np.int64)
+        at[bp] = np.arange(len(bp))
+        qi = at[sub]
+        ri = np.nonzero(qi >= 0)[0]
+        sb = np.clip(Fbp[qi[ri]] * f32(-1.0 / obj.edge), f32(0.0), f32(1.0))
+        with np.errstate(divide="ignore", invalid="ignore"):
+            ramp[ri] = np.where(spp[qi[ri]] > f32(1e-6),
+                                (sb[:, 1:] - sb[:, :-1]) / spp[qi[ri]], f32(0.0))
+        return ramp
+
+    def _shadow_edges(self, obj, rows, tl, bnd, sg, S, ctx, rig, band=None):
         """The light of the steps either side of a hard shadow's edge (an opaque object's)
         taken at SHADOW_EDGE_SUBSTEPS points across each step, weighted by the step's own
-        transmittance (S updated in place).  Such an edge lies between neighbouring samples
-        whose light differs by more than any medium explains: the optical depth toward a light
-        changes by at most the largest extinction times the distance between the samples, so
-        their light (in-scatter but the unoccluded sky) can fall by at most that factor -- and a
-        step's midpoint sample stands for the whole step, lit or shadowed, across such an edge
-        (the exponential of the decay correction cannot follow a step).  Pairs that fall so are
-        kept where an opaque object shadows one sample from a light and not the other."""
+        transmittance (S updated in place; band: the soft edge's, for the extinction's ramp
+        across the step).  Such an edge lies between neighbouring samples whose light differs
+        by more than any medium explains: the optical depth toward a light changes by at most
+        the largest extinction times the distance between the samples, so their light
+        (in-scatter but the unoccluded sky) can fall by at most that factor -- and a step's
+        midpoint sample stands for the whole step, lit or shadowed, across such an edge (the
+        exponential of the decay correction cannot follow a step).  In a dense medium that
+        bound lets the light fall by orders of magnitude between samples, so a fall by half
+        suffices too.  Pairs that fall so are kept where an opaque object shadows one sample
+        from a light and not the other."""
         m, C = sg.shape
         f32 = np.float32
         q = S.sum(axis=2) - f32(rig.ambient.sum())       # the unoccluded sky does not fall
@@ -1461,7 +1493,7 @@ class _Renderer:
         hi = np.maximum(q[:, 1:], q[:, :-1])
         seen = ctx["film"].T[rows] > self.st.eps
         jump = ((sg[:, 1:] > 0) & (sg[:, :-1] > 0) & seen[:, None]
-                & (lo < f32(0.8) * np.exp(-smax * dx).astype(f32) * hi))
+                & (lo < np.maximum(f32(0.8) * np.exp(-smax * dx).astype(f32), f32(0.5)) * hi))
         ri, ci = np.nonzero(jump)
         if len(ri) == 0:
             return
@@ -1494,9 +1526,18 @@ class _Renderer:
                                   np.repeat(rows[r_], M), tsub.ravel(), *obj.phase,
                                   cache=ctx["light_cache"]).reshape(len(r_), M, 3)
         self.stats["samples"] += len(r_) * (M - 1)
-        # sub-step j's share of the step's opacity (the medium even across the step)
+        # sub-step j's share of the step's opacity, T(j / M) - T((j + 1) / M) with T(x) the
+        # transmittance from the step's start, its extinction ramping across it in a soft
+        # edge's band (which weights the step's far end more: with the medium taken as even
+        # across the step the shadowed sigma 200 sphere erred 1.1 % at tolerance 0.01 in
+        # steps holding up to 5, 0.77 % with the ramp)
         tau = (sg[r_, c_] * ((b - a) * dl[r_])).astype(np.float64)[:, None]
-        w = np.exp(-tau * np.arange(M)[None, :] / M)
+        ramp = self._extinction_ramp(obj, band, m, r_, C)[np.arange(len(r_)), c_]
+        ramp = np.clip(ramp.astype(np.float64), -2.0, 2.0)[:, None]
+        xe = np.arange(M + 1)[None, :] / M
+        Te = np.exp(-tau * (xe + 0.5 * ramp * (xe * xe - xe)))
+        w = Te[:, :-1] - Te[:, 1:]
+        w[tau[:, 0] < 1e-12] = 1.0
         w /= w.sum(axis=1, keepdims=True)
         S[r_, c_] = np.einsum("nj,njc->nc", w, Ssub).astype(f32)
 
@@ -1612,7 +1653,11 @@ class _Renderer:
             # the light decays fast across the steps of a dense medium: the midpoint sample is
             # corrected as if it decayed exponentially across the step, at the rate between
             # neighbouring samples (or toward a second sample at the end of the step's medium
-            # where the step has no sampled neighbour).  Only on rays where a step's midpoint
+            # where the step has no sampled neighbour), the exponent curving as the parabola
+            # through the step's and its two neighbours' ln q does (across a lit medium's
+            # terminator the decay rate changes within a step: the side-lit sigma 20 sphere
+            # of tests/test_render_lighting.py erred 0.43 % with the exponential alone at
+            # tolerance 0.01, 0.18 % with its curvature, both in steps of 1x tau_step).  Only on rays where a step's midpoint
             # error (tau^2 / 24 relative, times the ray's transmittance) could reach a quarter of
             # the tolerance
             need = np.nonzero((tau * tau).max(axis=1) * T0[:, 0] > 6.0 * st.tol)[0] \
@@ -1622,7 +1667,7 @@ class _Renderer:
                 Lin = L[need] if span_in is None else L[need] * span_in[need]
                 Sn = S[need]
                 q = Sn.sum(axis=2)
-                rate, cnt = zscan.decay_rates(tn, q)
+                rate, cnt, rslope = zscan.decay_rates(tn, q)
                 li2, lc2 = np.nonzero((q > 0) & (cnt == 0) & (Lin > 0))
                 if len(li2):
                     half = 0.5 * Lin[li2, lc2]
@@ -1636,30 +1681,24 @@ class _Renderer:
                     rate[li2, lc2] = np.where(np.isfinite(r2), r2, 0.0)
                 beta, tn_ = rate * Lin, tau[need]
                 fac = zscan.decay_factor(beta, tn_)
-                if band is not None:
-                    # in a soft edge's band the extinction ramps across a step (the soft factor
-                    # at its ends against its mean), which weights the light toward the step's
-                    # far end: where the ramp is more than 5 % of the mean, the decay against
-                    # the ramp's own weight
-                    bp, Fbp, spp = band
-                    at = np.full(m, -1, dtype=np.int64)
-                    at[bp] = np.arange(len(bp))
-                    qi = at[need]
-                    ri = np.nonzero(qi >= 0)[0]
-                    sb = np.clip(Fbp[qi[ri]] * f32(-1.0 / obj.edge), f32(0.0), f32(1.0))
-                    with np.errstate(divide="ignore", invalid="ignore"):
-                        rr = np.where(spp[qi[ri]] > f32(1e-6),
-                                      (sb[:, 1:] - sb[:, :-1]) / spp[qi[ri]], f32(0.0))
-                    a_, c_ = np.nonzero(np.abs(rr) > f32(0.05))
-                    if len(a_):
-                        fac[ri[a_], c_] = zscan.decay_factor_ramp(beta[ri[a_], c_], tn_[ri[a_], c_],
-                                                                  rr[a_, c_])
+                # the exponent's curvature across the step (x - 1/2)^2 kappa, where the
+                # parabola's bends by more than 1 %
+                kap = f32(0.5) * rslope * (Lin * Lin).astype(f32)
+                ramp = self._extinction_ramp(obj, band, m, need, C)
+                # in a soft edge's band the extinction ramps across a step (the soft factor at
+                # its ends against its mean), which weights the light toward the step's far
+                # end: where the ramp is more than 5 % of the mean or the exponent curves, the
+                # decay against the ramp's own weight
+                a_, c_ = np.nonzero((np.abs(kap) > f32(0.01)) | (np.abs(ramp) > f32(0.05)))
+                if len(a_):
+                    fac[a_, c_] = zscan.decay_factor_ramp(beta[a_, c_], tn_[a_, c_], ramp[a_, c_],
+                                                          kap[a_, c_])
                 Sn *= fac[..., None]
                 S[need] = Sn
             if entries is not None:
                 self._entry_light(obj, rows, entries, bnd, sg, tau, span_in, S, ctx, rig)
             if self.cscene.surfaces and C > 1 and len(lit):
-                self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig)
+                self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig, band)
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
             ji = alb * (sg[..., None] * st.ambient.astype(f32))

@@ -52,13 +52,17 @@ def _sinhc(y):
 def decay_rates(pos, q):
     """Decay rate of ln q along rays from neighbouring samples: q (m, C) sampled at positions pos
     (ray parameter) in order, q > 0 where sampled.  Mean of the forward and backward differences,
-    one-sided at the ends and next to unsampled steps; (rate, number of differences used), float32."""
+    one-sided at the ends and next to unsampled steps; (rate, number of differences used, the
+    rate's own slope), float32.  The slope, d rate / d pos, is the difference of the forward
+    and the backward difference over half the span of the three samples (the curvature of the
+    parabola through their ln q; 0 where a neighbour is unsampled)."""
     f32 = np.float32
     m, C = q.shape
     rate = np.zeros((m, C), dtype=f32)
     cnt = np.zeros((m, C), dtype=f32)
+    slope = np.zeros((m, C), dtype=f32)
     if C < 2:
-        return rate, cnt
+        return rate, cnt, slope
     ok = q > 0
     pos = pos.astype(f32)
     with np.errstate(divide="ignore", invalid="ignore"):
@@ -70,7 +74,12 @@ def decay_rates(pos, q):
     rate[:, 1:] += fwd
     cnt[:, :-1] += fok
     cnt[:, 1:] += fok
-    return rate / np.maximum(cnt, f32(1.0)), cnt
+    if C > 2:
+        both = fok[:, 1:] & fok[:, :-1]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            g = f32(2.0) * (fwd[:, 1:] - fwd[:, :-1]) / (pos[:, 2:] - pos[:, :-2])
+        slope[:, 1:-1] = np.where(both & np.isfinite(g), g, f32(0.0))
+    return rate / np.maximum(cnt, f32(1.0)), cnt, slope
 
 
 def decay_factor(beta, tau):
@@ -90,18 +99,23 @@ _GL_X = (0.5 * (_GL_X + 1.0)).astype(np.float32)
 _GL_W = (0.5 * _GL_W).astype(np.float32)
 
 
-def decay_factor_ramp(beta, tau, ramp):
+def decay_factor_ramp(beta, tau, ramp, kappa=None):
     """decay_factor for a step whose extinction ramps linearly across it, sigma(x) = sigma_mean
-    (1 + ramp (x - 1/2)) (|ramp| <= 2): the source's exact weight sigma(x) exp(-tau(x)) against
-    exp(-beta (x - 1/2)), relative to its weight alone (8-point Gauss-Legendre: 1e-4 relative up
-    to tau 8, float32)."""
+    (1 + ramp (x - 1/2)) (|ramp| <= 2), and whose source's logarithm may curve across it, the
+    source exp(-beta (x - 1/2) - kappa (x - 1/2)^2) (|kappa| <= 4; None: 0): the source's exact
+    weight sigma(x) exp(-tau(x)) against that, relative to its weight alone (8-point
+    Gauss-Legendre: 1e-4 relative up to tau 8 without kappa, 2e-4 with it, float32)."""
     f32 = np.float32
     beta = np.clip(np.asarray(beta, dtype=f32), f32(-4.0), f32(4.0))[..., None]
     tau = np.asarray(tau, dtype=f32)[..., None]
     r = np.clip(np.asarray(ramp, dtype=f32), f32(-2.0), f32(2.0))[..., None]
     x = _GL_X
-    w = (f32(1.0) + r * (x - f32(0.5))) * np.exp(-tau * (x + f32(0.5) * r * (x * x - x)))
-    num = (w * np.exp(-beta * (x - f32(0.5)))) @ _GL_W
+    y = x - f32(0.5)
+    w = (f32(1.0) + r * y) * np.exp(-tau * (x + f32(0.5) * r * (x * x - x)))
+    e = beta * y
+    if kappa is not None:
+        e = e + np.clip(np.asarray(kappa, dtype=f32), f32(-4.0), f32(4.0))[..., None] * (y * y)
+    num = (w * np.exp(-e)) @ _GL_W
     den = w @ _GL_W
     return num / np.maximum(den, f32(1e-30))
 
