@@ -1681,15 +1681,16 @@ class _Renderer:
                     rate[li2, lc2] = np.where(np.isfinite(r2), r2, 0.0)
                 beta, tn_ = rate * Lin, tau[need]
                 fac = zscan.decay_factor(beta, tn_)
-                # the exponent's curvature across the step (x - 1/2)^2 kappa, where the
-                # parabola's bends by more than 1 %
+                # the exponent's curvature across the step (x - 1/2)^2 kappa, where leaving it
+                # out would err by more than an eighth of the tolerance (by about kappa / 12 of
+                # the step's light)
                 kap = f32(0.5) * rslope * (Lin * Lin).astype(f32)
                 ramp = self._extinction_ramp(obj, band, m, need, C)
                 # in a soft edge's band the extinction ramps across a step (the soft factor at
                 # its ends against its mean), which weights the light toward the step's far
                 # end: where the ramp is more than 5 % of the mean or the exponent curves, the
                 # decay against the ramp's own weight
-                a_, c_ = np.nonzero((np.abs(kap) > f32(0.01)) | (np.abs(ramp) > f32(0.05)))
+                a_, c_ = np.nonzero((np.abs(kap) > f32(1.5 * st.tol)) | (np.abs(ramp) > f32(0.05)))
                 if len(a_):
                     fac[a_, c_] = zscan.decay_factor_ramp(beta[a_, c_], tn_[a_, c_], ramp[a_, c_],
                                                           kap[a_, c_])
