@@ -47,7 +47,7 @@ EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of t
 ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries differ by more: exact
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
-TAU_STEP_GROWTH = 3.0           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
+TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
 SHADOW_EDGE_SUBSTEPS = 16       # light samples across a step a hard shadow's edge crosses
 
 
@@ -117,8 +117,11 @@ class _Settings:
         # Since the decay's exponent follows its curvature too and a shadow's edge is found
         # between samples wherever their light falls by half, that is TAU_STEP_GROWTH times as
         # much from tolerance 0.01 on (1x at 0.003 and finer, geometric in between): the dense
-        # target (sigma0 200) 30 % faster at 0.01, 0.41 -> 0.49 % error; the side-lit spheres'
-        # hardest case, the hard-edged sigma 200 one, 0.31 -> 0.59 % at 0.01 (1.05 % with 4x)
+        # target (sigma0 200) 23 % faster at 0.01, 0.41 -> 0.46 % error; the side-lit spheres'
+        # hardest case, the hard-edged sigma 200 one, 0.31 -> 0.54 % at 0.01 (1.05 % with 4x);
+        # 3x made the dense target another 7 % faster but the sigma0 64 one err 0.81 % (0.49 %
+        # with 2.5x, 0.28 % with 1x: the step the medium starts in, its extinction rising
+        # more steeply than the linear ramp decay_factor_ramp models)
         grow = TAU_STEP_GROWTH ** min(max(math.log(self.tol / 0.003) / math.log(0.01 / 0.003),
                                           0.0), 1.0)
         self.tau_step = (grow * min(0.4 * math.sqrt(self.tol / 1e-3),
