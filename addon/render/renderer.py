@@ -1660,9 +1660,9 @@ class _Renderer:
             # through the step's and its two neighbours' ln q does (across a lit medium's
             # terminator the decay rate changes within a step: the side-lit sigma 20 sphere
             # of tests/test_render_lighting.py erred 0.43 % with the exponential alone at
-            # tolerance 0.01, 0.18 % with its curvature, both in steps of 1x tau_step).  Only on rays where a step's midpoint
-            # error (tau^2 / 24 relative, times the ray's transmittance) could reach a quarter of
-            # the tolerance
+            # tolerance 0.01, 0.18 % with its curvature, both in steps of 1x tau_step).  Only
+            # on rays where a step's midpoint error (tau^2 / 24 relative, times the ray's
+            # transmittance) could reach a quarter of the tolerance
             need = np.nonzero((tau * tau).max(axis=1) * T0[:, 0] > 6.0 * st.tol)[0] \
                 if C > 1 and len(lit) else []
             if len(need):
