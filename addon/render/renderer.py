@@ -1538,7 +1538,7 @@ class _Renderer:
         ramp = self._extinction_ramp(obj, band, m, r_, C)[np.arange(len(r_)), c_]
         ramp = np.clip(ramp.astype(np.float64), -2.0, 2.0)[:, None]
         xe = np.arange(M + 1)[None, :] / M
-        Te = np.exp(-tau * (xe + 0.5 * ramp * (xe * xe - xe)))
+        Te = np.exp(-tau * zscan.ramp_depth(xe, ramp))
         w = Te[:, :-1] - Te[:, 1:]
         w[tau[:, 0] < 1e-12] = 1.0
         w /= w.sum(axis=1, keepdims=True)

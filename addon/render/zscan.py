@@ -99,6 +99,13 @@ _GL_X = (0.5 * (_GL_X + 1.0)).astype(np.float32)
 _GL_W = (0.5 * _GL_W).astype(np.float32)
 
 
+def ramp_depth(x, ramp):
+    """The fraction of a step's optical depth reached at x in [0, 1] when its extinction ramps
+    linearly across it, sigma(x) = sigma_mean (1 + ramp (x - 1/2)): x + ramp (x^2 - x) / 2
+    (dtype of the arrays kept)."""
+    return x + 0.5 * ramp * (x * x - x)
+
+
 def decay_factor_ramp(beta, tau, ramp, kappa=None):
     """decay_factor for a step whose extinction ramps linearly across it, sigma(x) = sigma_mean
     (1 + ramp (x - 1/2)) (|ramp| <= 2), and whose source's logarithm may curve across it, the
@@ -111,7 +118,7 @@ def decay_factor_ramp(beta, tau, ramp, kappa=None):
     r = np.clip(np.asarray(ramp, dtype=f32), f32(-2.0), f32(2.0))[..., None]
     x = _GL_X
     y = x - f32(0.5)
-    w = (f32(1.0) + r * y) * np.exp(-tau * (x + f32(0.5) * r * (x * x - x)))
+    w = (f32(1.0) + r * y) * np.exp(-tau * ramp_depth(x, r))
     e = beta * y
     if kappa is not None:
         e = e + np.clip(np.asarray(kappa, dtype=f32), f32(-4.0), f32(4.0))[..., None] * (y * y)
