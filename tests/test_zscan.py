@@ -1,6 +1,7 @@
 """The Z-scan's step formulas against direct numerical integration."""
 
 import numpy as np
+import pytest
 
 from fclouds import zscan
 
@@ -242,3 +243,64 @@ def test_decay_rates_and_their_slope_follow_a_curved_log_light():
     want = a + g * pos + 0.25 * g * (hf - hb)
     np.testing.assert_allclose(rate[inner], want[inner], rtol=2e-2, atol=0.02)
     assert np.all(cnt[inner] == 2)
+
+
+@pytest.mark.parametrize("on_lines", [True, False])
+def test_line_sigma_is_the_extinction_at_the_lines_points(on_lines, monkeypatch):
+    """The light grids sample the density along their columns from each column's own
+    coefficients (zscan.LineSigma): at points of random lines through two overlapping clouds
+    (12 bulges each; one soft-edged and rotated, one hard-edged, clipped by a box and textured),
+    at 1-D and at 2-D sample layouts, the extinction must be the test's own (reference.sigma_world,
+    the texture as fclouds.textures samples it) to round-off, and zero outside each line's given
+    range (the caller's promise: the media lie within it).  Both ways of sampling: from the
+    lines' coefficients, and at points (where those would prune little)."""
+    if not on_lines:
+        monkeypatch.setattr(zscan.LineSigma, "MAX_PERTURBATIONS", 0)
+    from reference import sigma_world, untextured_cumulus
+    from fclouds import scene as sc
+    from fclouds.objects import compile_scene
+    from fclouds.quadrics import box_span
+    from fclouds.textures import make_texture
+    rng = np.random.default_rng(5)
+    a = untextured_cumulus(density=30.0, edge=0.25)["objects"][0]
+    b = untextured_cumulus(density=70.0, edge=0.0)["objects"][0]
+    c, s_ = np.cos(0.6), np.sin(0.6)
+    a["matrix_world"] = [[c, -s_, 0, 0.3], [s_, c, 0, -0.2], [0, 0, 1, 0.1], [0, 0, 0, 1]]
+    b["bounds"] = {"min": [-3, -3, -0.2], "max": [3, 3, 3]}
+    b["material"]["texture"] = {"type": "noise", "seed": 2, "frequency": 2.0, "octaves": 2,
+                                "resolution": 32}
+    data = untextured_cumulus()
+    scene = sc.validate({"format": "functional-clouds", "version": 1, "camera": data["camera"],
+                         "objects": [a, b]})
+    cs = compile_scene(scene)
+    look = {1: make_texture(scene["objects"][1]["material"]["texture"]).sample}
+    lo, hi = cs.world_box()
+    n, k = 300, 64
+    o = lo + (hi - lo) * rng.random((n, 3))
+    d = rng.normal(size=(n, 3))
+    d /= np.linalg.norm(d, axis=1)[:, None]
+    t0, t1 = box_span(o, d, lo, hi)
+    # every line's range holds its part of the box; a few are cut short at either end (zero
+    # beyond)
+    cut = np.arange(n) % 7 == 0
+    cut0 = np.arange(n) % 7 == 3
+    t1c = np.where(cut, 0.5 * (t0 + t1), t1)
+    t0c = np.where(cut0, 0.5 * (t0 + t1), t0)
+    ls = zscan.LineSigma(cs.volumes, o, d, t0c, t1c)
+    # (on lines: the rotated cloud at least; the other's lines may keep most bulges live)
+    assert any(rc is not None for _, rc, _, _, _ in ls.parts) == on_lines
+    t = t0[:, None] + (t1 - t0)[:, None] * rng.random((n, k))
+    rows = np.arange(n)
+    want = sigma_world(scene, (o[:, None, :] + t[..., None] * d[:, None, :]).reshape(-1, 3),
+                       look).reshape(n, k)
+    want[(t > t1c[:, None]) | (t < t0c[:, None])] = 0.0
+    assert (want > 0).mean() > 0.2 and (want[cut] > 0).any() and (want[cut0] > 0).any()
+    assert np.any(want >= 69.0)
+    got2 = ls(rows, t)
+    sel = rng.permutation(n)[:200]
+    got1 = ls(np.repeat(sel, k), t[sel].reshape(-1)).reshape(200, k)
+    # a point within round-off of a hard boundary may fall either side: at most a handful
+    for got, w in ((got2, want), (got1, want[sel])):
+        off = np.abs(got - w) > 1e-9 * (1 + np.abs(w))
+        assert off.sum() <= 2
+        assert np.allclose(got[~off], w[~off], rtol=1e-9, atol=1e-9)

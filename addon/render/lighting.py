@@ -49,6 +49,7 @@ _FINE_SAT = 16.0            # a table may end once this optical depth is reached
 _FINE_CELLS = 4.0           # a table spans at most this many cells
 _FINE_SCAN = 12             # scan points over the 3 cells searched for the entry
 _FINE_BISECT = 20           # bisection steps on the entry (3 cells / 12 / 2^20)
+_FINE_ENTRY_TAU = 1e-4      # an entry's bracket is bisected until it may hide at most this optical depth
 _FINE_SPREAD = 6.0          # entries of the 4 columns further apart than this (cells): not one surface
 _DISK7 = None
 
@@ -337,12 +338,16 @@ class _Grid:
             # (those flagged untrusted above stay so)
             spread[S] = np.where(spread[S] >= 1.0, f32(1.0), np.exp(-lo) - np.exp(-hi))
 
-    def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1, share=None):
+    def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1, share=None,
+                    lines=None):
         """Entry tables for the columns where tau rises steeply (see _fine_lookup): the entry is
         the first point with density > 0 in the three cells up to the first steep cell's end (a
-        scan, then bisection), the table tau at _FINE_M + 1 depths from there (midpoint rule, two
-        samples per interval) over at most _FINE_CELLS cells, ending early where tau saturates.
-        share (k, n, exchange): worker k of n makes its n-th of the tables (_accumulate)."""
+        scan, then bisection), the table tau at _FINE_M + 1 depths from there (midpoint rule)
+        over at most _FINE_CELLS cells, ending early where tau saturates.
+        share (k, n, exchange): worker k of n makes its n-th of the tables (_accumulate).
+        lines (along, t_lo, t_hi, opaque_max) (optional): the density's sampler along lines
+        (_line_sigma) with every column's range holding its medium; dens samples points
+        without."""
         nu, nv, nw = self.shape
         tf = self.tau.reshape(-1, nw)
         dt = np.diff(tf, axis=1)
@@ -385,13 +390,17 @@ class _Grid:
             s_lo = t0 + klop * ht
             s_hi = t0 + (ksp + 1) * ht
             cnt = 0
+            sampler = opaque_max = None
+            if lines is not None:
+                along, t_lo, t_hi, opaque_max = lines
+                sampler = along(co, cd, t_lo[fcp], t_hi[fcp])
+            co0, cd0 = co, cd
 
-            def sig_rows(t, o=None, dd=None):
-                """sig at t (columns, k): each column's k points, in calls of about _GROUP
-                points (whole columns)."""
+            def sig_rows(t, rows=None):
+                """sig at t (columns, k) of the group's columns rows (all of them by default):
+                each column's k points, in calls of about _GROUP points (whole columns)."""
                 nonlocal cnt
-                o = co if o is None else o
-                dd = cd if dd is None else dd
+                rows = np.arange(len(co0)) if rows is None else rows
                 nc, k = t.shape
                 out = np.empty((nc, k))
                 step = max(1, _GROUP // k)
@@ -399,24 +408,43 @@ class _Grid:
                     if stop():
                         raise RenderCancelled()
                     c1 = min(nc, c0 + step)
-                    pts = o[c0:c1, None, :] + t[c0:c1, :, None] * dd[c0:c1, None, :]
-                    out[c0:c1] = dens(pts.reshape(-1, 3)).reshape(c1 - c0, k)
+                    rr = rows[c0:c1]
+                    if sampler is None or opaque_max is not None:
+                        pts = (co0[rr][:, None, :] + t[c0:c1, :, None] * cd0[rr][:, None, :]).reshape(-1, 3)
+                    if sampler is None:
+                        out[c0:c1] = dens(pts).reshape(c1 - c0, k)
+                        continue
+                    sig = sampler(rr, t[c0:c1])
+                    if opaque_max is not None:
+                        sig = opaque_max(sig.reshape(-1), pts).reshape(c1 - c0, k)
+                    out[c0:c1] = sig
                 cnt += t.size
                 return out
 
             grid = s_lo[:, None] + (s_hi - s_lo)[:, None] * (np.arange(_FINE_SCAN + 1) / _FINE_SCAN)
-            pos = sig_rows(grid) > 0
+            sg = sig_rows(grid)
+            pos = sg > 0
             found = pos.any(axis=1)
             m1 = np.argmax(pos, axis=1)
             b = grid[np.arange(len(fcp)), m1]
             a = grid[np.arange(len(fcp)), np.maximum(m1 - 1, 0)]
+            # the bracket's inside end's extinction times its length bounds the optical depth
+            # an entry anywhere in it may miss (a soft edge's extinction rises from 0 at the
+            # entry: quadratic convergence, a hard edge's linear); a column is refined until
+            # that is below _FINE_ENTRY_TAU
+            sb = sg[np.arange(len(fcp)), m1] * np.linalg.norm(cd, axis=1)
             need = np.nonzero(found & (m1 > 0))[0]
             for _ in range(_FINE_BISECT):
+                need = need[sb[need] * (b[need] - a[need]) > _FINE_ENTRY_TAU]
+                if len(need) == 0:
+                    break
                 if stop():
                     raise RenderCancelled()
                 mid = 0.5 * (a[need] + b[need])
-                inside = sig_rows(mid[:, None], co[need], cd[need])[:, 0] > 0
+                sm = sig_rows(mid[:, None], need)[:, 0]
+                inside = sm > 0
                 b[need] = np.where(inside, mid, b[need])
+                sb[need] = np.where(inside, sm * np.linalg.norm(cd[need], axis=1), sb[need])
                 a[need] = np.where(inside, a[need], mid)
             # a genuine entry: no medium at the start of the window (else the steep rise lies
             # inside the medium and the shift model does not apply: such columns keep trilinear
@@ -429,16 +457,17 @@ class _Grid:
             ksat = np.where(sat.any(axis=1), np.argmax(sat, axis=1), nw - 1)
             D = np.clip(t0 + (ksat + 1) * ht - e, 0.25 * ht, _FINE_CELLS * ht)
             dl = D / _FINE_M
-            ds = dl * np.linalg.norm(cd, axis=1) / 2
-            # tau summed sample after sample (two an interval) from tau_pre, as a running sum
-            x = (np.arange(_FINE_M)[:, None] + np.array([0.25, 0.75])).ravel()
-            acc = np.empty((len(fcp), 2 * _FINE_M + 1))
-            acc[:, 0] = tau_pre
-            acc[:, 1:] = sig_rows(e[:, None] + x[None, :] * dl[:, None], co, cd) * ds[:, None]
-            np.cumsum(acc, axis=1, out=acc)
+            ds = dl * np.linalg.norm(cd, axis=1)
+            # tau summed interval after interval from tau_pre (midpoint rule: exact for an
+            # extinction linear across an interval, a soft edge's ramp or a hard edge's
+            # constant from the entry on; two samples an interval moved the side-lit spheres'
+            # and the dense target's errors by under 1 % of themselves for twice the samples)
             table = np.empty((len(fcp), _FINE_M + 1))
             table[:, 0] = tau_pre
-            table[:, 1:] = np.minimum(acc[:, 2::2], TAU_CAP)
+            table[:, 1:] = sig_rows(e[:, None] + (np.arange(_FINE_M) + 0.5)[None, :] * dl[:, None],
+                                    keep) * ds[:, None]
+            np.cumsum(table, axis=1, out=table)
+            np.minimum(table, TAU_CAP, out=table)
             return fcp, e, table, dl, cnt
 
         if share is None:
@@ -558,12 +587,16 @@ class _Grid:
         cols = np.nonzero(tmax > tmin)[0]
         tau = np.zeros((nu * nv, nw), dtype=np.float32)
 
+        def opaque_max(sig, pts):
+            """sig with opaque surfaces at pts as an effectively infinite extinction."""
+            return np.where(np.asarray(opaque(pts), dtype=bool), 1e30, sig)
+
         def dens(pts):
             """sigma at points, opaque surfaces as an effectively infinite one."""
             sig = np.asarray(density(pts), dtype=np.float64)
-            if opaque is not None:
-                sig = np.where(np.asarray(opaque(pts), dtype=bool), 1e30, sig)
-            return sig
+            return sig if opaque is None else opaque_max(sig, pts)
+
+        along = _line_sigma(density)
 
         co, cd, cmin, cmax = col_o[cols], col_d[cols], tmin[cols], tmax[cols]
         ds = ht * np.linalg.norm(cd, axis=1) / substeps
@@ -599,7 +632,14 @@ class _Grid:
             t = t0 + (k - 1 + offs[m % substeps]) * ht
             ok = (t >= cmin[ci]) & (t <= cmax[ci])
             ci, k, t = ci[ok], k[ok], t[ok]
-            v = dens(co[ci] + t[:, None] * cd[ci]) * ds[ci]
+            if along is not None:
+                # along the group's columns from their own coefficients (_line_sigma)
+                v = along(co[g0:g1], cd[g0:g1], cmin[g0:g1], cmax[g0:g1])(ci - g0, t)
+                if opaque is not None:
+                    v = opaque_max(v, co[ci] + t[:, None] * cd[ci])
+                v *= ds[ci]
+            else:
+                v = dens(co[ci] + t[:, None] * cd[ci]) * ds[ci]
             node = np.bincount((ci - g0) * nw + k, weights=v, minlength=(g1 - g0) * nw)
             tau[cols[g0:g1]] = np.minimum(np.cumsum(node.reshape(g1 - g0, nw), axis=1), TAU_CAP)
             return len(t)
@@ -626,9 +666,18 @@ class _Grid:
         if blocked is not None and len(blocked):
             tau[blocked] = TAU_CAP
         self.tau = tau.reshape(nu, nv, nw)
-        self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads, share)
+        self._build_fine(dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads, share,
+                         lines=None if along is None else
+                         (along, tmin, tmax, None if opaque is None else opaque_max))
         self.evaluated = evaluated + self.fine_evaluated
         self._quad_table()
+
+
+def _line_sigma(density):
+    """density's sampler along lines, when it has one: density.along(origins, dirs, t_lo, t_hi)
+    -> sampler(rows, t), the extinction at origins[rows] + t dirs[rows] (zero outside each
+    line's [t_lo, t_hi], which must hold all its medium: zscan.LineSigma); None: points only."""
+    return getattr(density, "along", None)
 
 
 def marched_optical_depth(steps_tau, points, dirs, dist, h, box, rest=None, steps=8, cap=_FINE_SAT,

@@ -240,6 +240,21 @@ def _object_box_span(obj, origins, dirs):
 SPAN_MAX_BULGES = 48
 
 
+class _VolumeDensity:
+    """The light grids' density: the scene's extinction at world points (sigma_world), and
+    along(origins, dirs, t_lo, t_hi) -> zscan.LineSigma, the same along the grids' columns
+    from each column's own quadric coefficients (lighting._line_sigma)."""
+
+    def __init__(self, cscene):
+        self.cscene = cscene
+
+    def __call__(self, points):
+        return self.cscene.sigma_world(points)
+
+    def along(self, origins, dirs, t_lo, t_hi):
+        return zscan.LineSigma(self.cscene.volumes, origins, dirs, t_lo, t_hi)
+
+
 def _medium_span(objs):
     """span(origins, dirs) -> (t_lo, t_hi): a parameter range of each line holding every point
     where one of objs has F <= 0 within its bounds (clip box, base quadric's chord, bulges'
@@ -447,7 +462,7 @@ class _Renderer:
                 # within the tolerance without: the dense target cloud 0.33 % at 0.01, where
                 # the flag cost it 10 % more time for 0.21 %)
                 q["entry_exact_cells"] = ENTRY_EXACT_CELLS
-            dens = self.cscene.sigma_world if self.volumes else None
+            dens = _VolumeDensity(self.cscene) if self.volumes else None
             # built by _build_rig while run() subdivides
             self._rig_args = (scene.get("lights", []), dens, box, q)
         self.adaptive_steps = True

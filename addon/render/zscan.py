@@ -744,6 +744,83 @@ def refine(rc, obj, r, u0, u1, dlen, h, sampled, jit, stats, dip_tol=1e-5, max_l
     return out.parts
 
 
+class LineSigma:
+    """Extinction of volumes along lines origins + t dirs (world), t within [t_lo, t_hi] of each
+    line (zero outside: the caller's range holds every point where the media can be): F from
+    the lines' own coefficients (RayCoefficients: a quadratic per quadric, only the
+    perturbations a line pierces within its range), so a sample costs what reaches its line
+    instead of F's ten monomials times every quadric.  What ``CompiledScene.sigma_world`` gives
+    at the same points, to round-off.  The light grids' columns (lighting.py).
+
+    Where the lines' coefficients would prune little, an object is sampled at points instead
+    (measured on the light grids' builds, one thread: the target cloud's 12 bulges, 4 slots a
+    column, 21 -> 19 ms and its dense tables 1.5x faster; 10 blobs, every slot live, 17 -> 25
+    ms on lines; 1000 blobs, whose coefficients cost more than the bricks' lists, 48 -> 180 ms)."""
+
+    #: objects with more perturbations are sampled at points (objects.F prunes them by bricks)
+    MAX_PERTURBATIONS = 48
+    #: ... and those whose lines keep more than this share of their perturbations live
+    MAX_SLOT_SHARE = 0.5
+
+    def __init__(self, objs, origins, dirs, t_lo, t_hi):
+        t_lo = np.asarray(t_lo, dtype=np.float64)
+        t_hi = np.asarray(t_hi, dtype=np.float64)
+        self.parts = []
+        for obj in objs:
+            rc = None
+            if obj.npert <= self.MAX_PERTURBATIONS:
+                rc = RayCoefficients(obj, origins, dirs, np.arange(obj.npert), t_lo=t_lo,
+                                     t_hi=t_hi)
+            if rc is None or rc.K > self.MAX_SLOT_SHARE * obj.npert:
+                # F at points (objects.F: its matrix products, or its bricks' lists with many
+                # perturbations), the lines only placing them
+                lines = RayCoefficients(obj, origins, dirs, np.zeros(0, dtype=np.int64))
+                b0, b1 = qd.box_span(lines.o, lines.d, *obj.box)
+                self.parts.append((obj, None, lines, np.maximum(b0, t_lo), np.minimum(b1, t_hi)))
+                continue
+            # the object's box (outside it sigma_world holds nothing) and the caller's range
+            b0, b1 = qd.box_span(rc.o, rc.d, *obj.box)
+            lo = np.maximum(np.maximum(rc.clip0, b0), t_lo)
+            hi = np.minimum(np.minimum(rc.clip1, b1), t_hi)
+            self.parts.append((obj, rc, None, lo, hi))
+
+    def __call__(self, rows, t):
+        """sigma at t of lines rows: t (m,) with rows (m,), or t (m, k) with rows (m,)."""
+        t = np.asarray(t, dtype=np.float64)
+        out = np.zeros(t.shape)
+        for obj, rc, lines, lo, hi in self.parts:
+            lr, hr = lo[rows], hi[rows]
+            if t.ndim == 2:
+                lr, hr = lr[:, None], hr[:, None]
+            ok = (t >= lr) & (t <= hr)
+            if not ok.any():
+                continue
+            if rc is None:
+                idx = np.nonzero(ok)
+                rr, tt = rows[idx[0]], t[idx]
+                p = np.take(lines.o, rr, axis=0) + tt[:, None] * np.take(lines.d, rr, axis=0)
+                out[idx] += obj.sigma(p)
+                continue
+            if t.ndim == 2:
+                # whole rows (their coefficients once per row), the samples outside masked
+                rsel = np.nonzero(ok.any(axis=1))[0]
+                rr, tt, okr = rows[rsel], t[rsel], ok[rsel]
+                s = obj.shape(rc.value(rr, tt - rc.tm[rr][:, None])) * okr
+                if obj.texture is not None:
+                    p = np.take(rc.o, rr, axis=0)[:, None, :] + tt[..., None] * np.take(rc.d, rr, axis=0)[:, None, :]
+                    s = s * obj.tau(obj.texture_value(p.reshape(-1, 3))).reshape(s.shape)
+                out[rsel] += obj.sigma0 * s
+            else:
+                i = np.nonzero(ok)[0]
+                rr, tt = rows[i], t[i]
+                s = obj.shape(rc.value(rr, tt - rc.tm[rr]))
+                if obj.texture is not None:
+                    p = np.take(rc.o, rr, axis=0) + tt[:, None] * np.take(rc.d, rr, axis=0)
+                    s = s * obj.tau(obj.texture_value(p))
+                out[i] += obj.sigma0 * s
+        return out
+
+
 def line_optical_depth(obj, origins, dirs, dist, steps=8):
     """Optical depth of an untextured volume along segments origins + t dirs, t in [0, dist]
     (dirs unit vectors: t in world units; dist may be inf), without sampling error where F is a
