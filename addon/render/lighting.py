@@ -51,6 +51,14 @@ _FINE_SCAN = 12             # scan points over the 3 cells searched for the entr
 _FINE_BISECT = 20           # bisection steps on the entry (3 cells / 12 / 2^20)
 _FINE_ENTRY_TAU = 1e-4      # an entry's bracket is bisected until it may hide at most this optical depth
 _FINE_SPREAD = 6.0          # entries of the 4 columns further apart than this (cells): not one surface
+#: fields of an entry-table cell's record (_Grid.fine["rec"], float32): the bounds of its
+#: interpolated entry and deepest table end (lo, hi), its corners' deepest table step (dkmax),
+#: per corner whether it has a table (mask), its optical depth at the entry (pre), the
+#: correction beyond the tables (offset), its table row (tab, int32 bits), and its entry,
+#: the entry's second differences and its table step (packed: 4 fields x 4 corners)
+_REC = {"lo": 0, "hi": 1, "dkmax": 2, "mask": slice(4, 8), "pre": slice(8, 12),
+        "offset": slice(12, 16), "tab": slice(16, 20), "packed": slice(20, 36)}
+_REC_WIDTH = 36
 _DISK7 = None
 
 
@@ -242,78 +250,56 @@ class _Grid:
         S = np.nonzero(row >= 0)[0]
         if len(S) == 0:
             return
-        q = row[S]
         f32 = np.float32
         one = f32(1.0)
         M = _FINE_M
         tab = F["table"]
-
-        def weights(ii):
-            tx_, ty_ = tx[S[ii]], ty[S[ii]]
-            w = np.take(F["qmask"], q[ii], axis=0)
-            ux, uy = one - tx_, one - ty_
-            w[:, 0] *= ux * uy
-            w[:, 1] *= ux * ty_
-            w[:, 2] *= tx_ * uy
-            w[:, 3] *= tx_ * ty_
-            return w
-
-        # the cell's bounds on the interpolated entry and on the deepest table end decide most
-        # points without interpolating the entry: before it, the columns hold at most what they
-        # hold at the entry (the trilinear value mixes in the node behind the boundary); beyond
-        # every table, the trilinear value with the tables' correction of the coarse quadrature
-        # across the entry cell
+        # the lookups' cells' records, one gather (_REC)
+        rec = np.take(F["rec"], row[S], axis=0)
+        txs, tys = tx[S], ty[S]
+        # bilinear weights of the corners that have tables
+        w = rec[:, _REC["mask"]].copy()
+        ux, uy = one - txs, one - tys
+        w[:, 0] *= ux * uy
+        w[:, 1] *= ux * tys
+        w[:, 2] *= txs * uy
+        w[:, 3] *= txs * tys
+        # Every lookup takes one of three values (computed for all: subsets of these rows cost
+        # more than the arithmetic they would save).  Before the entry the columns hold at most
+        # what they hold at it (the trilinear value mixes in the node behind the boundary);
+        # beyond every table, the trilinear value with the tables' correction of the coarse
+        # quadrature across the entry cell; between, the tables.  The cell's bounds on the
+        # interpolated entry and on the deepest table end decide first, the interpolated
+        # entry where they do not
         fks = fk[S]
-        lo, hi = F["qlo"][q], F["qhi"][q]
-        bi = np.nonzero(fks < lo)[0]
-        if len(bi):
-            pre = np.einsum("nc,nc->n", weights(bi), F["qpre"][q[bi]])
-            out[S[bi]] = np.minimum(out[S[bi]], pre)
-        ai = np.nonzero(fks > hi)[0]
-        if len(ai):
-            out[S[ai]] = out[S[ai]] + np.einsum("nc,nc->n", weights(ai), F["qoffset"][q[ai]])
-        ui = np.nonzero((fks >= lo) & (fks <= hi))[0]
-        if len(ui) == 0:
-            return
-        w = weights(ui)
-        S, q = S[ui], q[ui]
-        j = F["qtab"][q]                                     # (n, 4) table row of each corner
-        txs = tx[S][:, None]
-        tys = ty[S][:, None]
-        P = F["qpacked"][q]                 # (n, 4 fields, 4 corners): e, eii, ejj, dk
+        before = fks < rec[:, _REC["lo"]]
+        beyond = fks > rec[:, _REC["hi"]]
+        undecided = ~(before | beyond)
+        P = rec[:, _REC["packed"]].reshape(-1, 4, 4)      # (n, 4 fields, 4 corners): e, eii, ejj, dk
         e = P[:, 0]
         if spread is not None and self.entry_exact_cells is not None:
             # the entry surface interpolated between columns whose entries lie far apart (a
             # surface the light grazes) can be wrong by more than a cell near it: such lookups
             # are flagged as untrusted (spread 1), for the exact shadow rays
-            has = F["qmask"][q] > 0
+            has = rec[:, _REC["mask"]] > 0
             e_hi = np.where(has, e, -np.inf).max(axis=1)
             e_lo = np.where(has, e, np.inf).min(axis=1)
-            far = (e_hi - e_lo) > self.entry_exact_cells
+            far = ((e_hi - e_lo) > self.entry_exact_cells) & undecided
             if np.any(far):
                 spread[S[far]] = 1.0
         wsum = np.maximum((w[:, 0] + w[:, 1]) + (w[:, 2] + w[:, 3]), f32(1e-30))
-        cx = f32(0.5) * txs[:, 0] * (one - txs[:, 0])
-        cy = f32(0.5) * tys[:, 0] * (one - tys[:, 0])
+        cx = f32(0.5) * txs * (one - txs)
+        cy = f32(0.5) * tys * (one - tys)
         ebar = (np.einsum("nc,nc->n", w, e) - cx * np.einsum("nc,nc->n", w, P[:, 1])
                 - cy * np.einsum("nc,nc->n", w, P[:, 2])) / wsum
-        d = fk[S] - ebar
+        d = fks - ebar
         dk = P[:, 3]
-        dmax = M * F["qdkmax"][q]
-        bi = np.nonzero(d < 0)[0]
-        if len(bi):
-            pre = np.einsum("nc,nc->n", w[bi], F["qpre"][q[bi]])
-            out[S[bi]] = np.minimum(out[S[bi]], pre)
-        ai = np.nonzero(d > dmax)[0]
-        if len(ai):
-            out[S[ai]] = out[S[ai]] + np.einsum("nc,nc->n", w[ai], F["qoffset"][q[ai]])
-        wi = np.nonzero((d >= 0) & (d <= dmax))[0]
-        if len(wi) == 0:
-            return
-        m = F["qmask"][q[wi]] > 0
-        S, w, j, e, d = S[wi], w[wi], j[wi], e[wi], d[wi][:, None]
-        cell = cell[S]
-        x = d / dk[wi]
+        before |= undecided & (d < 0)
+        beyond |= undecided & (d > M * rec[:, _REC["dkmax"]])
+        use = ~(before | beyond)
+        m = rec[:, _REC["mask"]] > 0
+        j = np.ascontiguousarray(rec[:, _REC["tab"]]).view(np.int32)   # (n, 4) table rows
+        x = d[:, None] / dk
         xm = np.clip(x, f32(0.0), f32(M - 1e-3))
         k = xm.astype(np.int32)
         base = j * (M + 1) + k
@@ -321,22 +307,31 @@ class _Grid:
         tau = t0 + (xm - k) * (np.take(tab, base + 1) - t0)
         # a corner whose table ends before this depth: the coarse column at the same depth below
         # its entry, shifted to meet the table's end
-        r, c = np.nonzero(m & (x > M))
+        r, c = np.nonzero(m & (x > M) & use[:, None])
         if len(r):
-            col = cell[r] + np.array([0, 1, nv, nv + 1])[c]
-            tau[r, c] = self._coarse(col, (e[r, c] + d[r, 0]).astype(np.float64)) + \
+            col = cell[S[r]] + np.array([0, 1, nv, nv + 1])[c]
+            tau[r, c] = self._coarse(col, (e[r, c] + d[r]).astype(np.float64)) + \
                 F["offset"][j[r, c]]
-        out[S] = np.minimum(np.einsum("nc,nc->n", w, tau), TAU_CAP)
+        o_s = out[S]
+        val = np.minimum(np.einsum("nc,nc->n", w, tau), TAU_CAP)
+        if before.any():
+            val = np.where(before, np.minimum(o_s, np.einsum("nc,nc->n", w, rec[:, _REC["pre"]])),
+                           val)
+        if beyond.any():
+            val = np.where(beyond, o_s + np.einsum("nc,nc->n", w, rec[:, _REC["offset"]]), val)
+        out[S] = val
         if spread is not None:
             # the columns read at the same depth below their own entries (a corner without
             # medium: optical depth 0), their transmittances' spread from the least and the
             # greatest optical depth (exp is monotone: two exponentials a lookup, not four)
-            # (column by column: reductions over 4 are slow)
+            # (column by column: reductions over 4 are slow); those flagged untrusted above
+            # stay so, and lookups before the entry or beyond the tables keep the trilinear
+            # columns' spread
             c0, c1, c2, c3 = np.where(m, tau, f32(0.0)).T
             lo = np.minimum(np.minimum(c0, c1), np.minimum(c2, c3))
             hi = np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
-            # (those flagged untrusted above stay so)
-            spread[S] = np.where(spread[S] >= 1.0, f32(1.0), np.exp(-lo) - np.exp(-hi))
+            sp = spread[S]
+            spread[S] = np.where(use & (sp < 1.0), np.exp(-lo) - np.exp(-hi), sp)
 
     def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1, share=None,
                     lines=None):
@@ -538,13 +533,7 @@ class _Grid:
         qj = np.maximum(qi, 0)
         packed = np.stack([ek, second[0], second[1], dk], axis=1)[qj]
         packed[~qm] = (0.0, 0.0, 0.0, 1.0)
-        self.fine = {"table": table.astype(np.float32).reshape(-1), "offset": offset,
-                     "qrow": qrow, "qtab": qj.astype(np.int32), "qmask": qm.astype(np.float32),
-                     # each field's four corners side by side (the gathers' rows stay whole)
-                     "qpacked": np.ascontiguousarray(np.swapaxes(packed, 1, 2), dtype=np.float32),
-                     "qoffset": np.where(qm, offset[qj], 0.0).astype(np.float32),
-                     "qdkmax": np.where(qm, dk[qj], 0.0).max(axis=1).astype(np.float32),
-                     "qpre": np.where(qm, table[qj, 0], 0.0).astype(np.float32)}
+        qdkmax = np.where(qm, dk[qj], 0.0).max(axis=1)
         # bounds of the interpolated entry over a cell (a convex combination of the corners'
         # entries, minus at most 1/8 of their second differences along each axis) and of the
         # deepest table end below it
@@ -554,8 +543,20 @@ class _Grid:
         with np.errstate(invalid="ignore"):
             lo_e = np.nanmin(ec, axis=1) - curv
             hi_e = np.nanmax(ec, axis=1) + curv
-        self.fine["qlo"] = (lo_e - 1e-3).astype(np.float32)
-        self.fine["qhi"] = (hi_e + _FINE_M * self.fine["qdkmax"] + 1e-3).astype(np.float32)
+        # per handled cell one float32 record (a lookup gathers one row, not ten arrays' rows):
+        # _REC's fields, the table rows' int32 bits in their float32 slots
+        rec = np.zeros((len(qi), _REC_WIDTH), dtype=np.float32)
+        rec[:, _REC["lo"]] = (lo_e - 1e-3).astype(np.float32)
+        rec[:, _REC["dkmax"]] = qdkmax.astype(np.float32)
+        rec[:, _REC["hi"]] = (hi_e + _FINE_M * rec[:, _REC["dkmax"]] + 1e-3).astype(np.float32)
+        rec[:, _REC["mask"]] = qm
+        rec[:, _REC["pre"]] = np.where(qm, table[qj, 0], 0.0)
+        rec[:, _REC["offset"]] = np.where(qm, offset[qj], 0.0)
+        rec[:, _REC["tab"]] = qj.astype(np.int32).view(np.float32)
+        # each field's four corners side by side: e, eii, ejj, dk
+        rec[:, _REC["packed"]] = np.swapaxes(packed, 1, 2).reshape(len(qi), 16)
+        self.fine = {"table": table.astype(np.float32).reshape(-1), "offset": offset,
+                     "qrow": qrow, "rec": rec}
         self.fine_evaluated = cnt
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,
