@@ -530,36 +530,37 @@ class RayCoefficients:
             out[sl] = self._piece_min(bc[:, 0], bc[:, 1], bc[:, 2], ue)
             if w:
                 A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(False, w))
-                s = np.where(amp < 0, -1.0, 1.0)
-                g = self._piece_min(s * A, s * B, s * C, ue)        # (m, C, w)
-                np.multiply(g, s[:, None, :], out=g)                # back to q: min or max
-                np.maximum(g, 0.0, out=g)
-                out[sl] += np.einsum("mjk,mjk->mj", g * g * g,
-                                     np.broadcast_to(amp[:, None, :], g.shape))
+                # slot by slot on (m, C) rows (a (m, C + 1, w) broadcast ran inner loops of w:
+                # the dense target's piece bounds 21 -> 15 ms a render)
+                acc = out[sl]
+                for k in range(w):
+                    s = np.where(amp[:, k] < 0, -1.0, 1.0)
+                    g = self._piece_min(s * A[:, k], s * B[:, k], s * C[:, k], ue)   # (m, C)
+                    g *= s[:, None]                                 # back to q: min or max
+                    np.maximum(g, 0.0, out=g)
+                    acc += amp[:, k:k + 1] * (g * g * g)
+                out[sl] = acc
         return out
 
     @staticmethod
     def _piece_min(a, b, c, ue):
-        """Minimum of a u^2 + b u + c over each piece of ue (m, C+1); a, b, c (m,) or (m, k),
-        the result (m, C) or (m, C, k)."""
-        wide = a.ndim == 2
-        u = ue[..., None] if wide else ue
-        A, B, Cc = (x[:, None] for x in (a, b, c))
-        v = (A * u + B) * u + Cc
+        """Minimum of a u^2 + b u + c over each piece of ue (m, C+1); a, b, c (m,), the result
+        (m, C)."""
+        v = (a[:, None] * ue + b[:, None]) * ue + c[:, None]
         lo = np.minimum(v[:, :-1], v[:, 1:])
         # a convex quadratic's vertex, in the piece that holds it (strictly inside: at an edge
-        # the edge's value is the vertex's)
+        # the edge's value is the vertex's); only vertices within the pieces' span have one
         with np.errstate(divide="ignore", invalid="ignore"):
             us = np.where(a > 0, -b / (2 * a), np.nan)
-        j = (u < us[:, None]).sum(axis=1) - 1        # the piece whose start is below it
-        ok = (j >= 0) & (j < ue.shape[1] - 1) & (a > 0)
-        if np.any(ok):
-            i = np.nonzero(ok)
+            inside = (a > 0) & (us > ue[:, 0]) & (us < ue[:, -1])
+        if np.any(inside):
+            i = np.nonzero(inside)[0]
+            usi = us[i]
+            j = (ue[i] < usi[:, None]).sum(axis=1) - 1     # the piece whose start is below it
             vs = c[i] - b[i] * b[i] / (4 * a[i])
-            ji = j[i]
-            hit = us[i] < ue[i[0], ji + 1]
-            idx = (i[0][hit], ji[hit]) + ((i[1][hit],) if wide else ())
-            lo[idx] = np.minimum(lo[idx], vs[hit])
+            hit = (j >= 0) & (j < ue.shape[1] - 1)
+            hit[hit] = usi[hit] < ue[i[hit], j[hit] + 1]
+            lo[i[hit], j[hit]] = np.minimum(lo[i[hit], j[hit]], vs[hit])
         return lo
 
     def slope_bounds(self, r, u0, u1):
