@@ -49,7 +49,7 @@ _FINE_SAT = 16.0            # a table may end once this optical depth is reached
 _FINE_CELLS = 4.0           # a table spans at most this many cells
 _FINE_SCAN = 12             # scan points over the 3 cells searched for the entry
 _FINE_BISECT = 20           # bisection steps on the entry (3 cells / 12 / 2^20)
-_FINE_ENTRY_TAU = 1e-4      # an entry's bracket is bisected until it may hide at most this optical depth
+_FINE_ENTRY_TAU = 1e-4      # optical depth an entry's bisected bracket may hide at most
 _FINE_SPREAD = 6.0          # entries of the 4 columns further apart than this (cells): not one surface
 #: fields of an entry-table cell's record (_Grid.fine["rec"], float32): the bounds of its
 #: interpolated entry and deepest table end (lo, hi), its corners' deepest table step (dkmax),
@@ -279,7 +279,8 @@ class _Grid:
         before = fks < rec[:, _REC["lo"]]
         beyond = fks > rec[:, _REC["hi"]]
         undecided = ~(before | beyond)
-        P = rec[:, _REC["packed"]].reshape(-1, 4, 4)      # (n, 4 fields, 4 corners): e, eii, ejj, dk
+        # (n, 4 fields, 4 corners): e, eii, ejj, dk
+        P = rec[:, _REC["packed"]].reshape(-1, 4, 4)
         e = P[:, 0]
         if spread is not None and self.entry_exact_cells is not None:
             # the entry surface interpolated between columns whose entries lie far apart (a
@@ -409,7 +410,8 @@ class _Grid:
                     c1 = min(nc, c0 + step)
                     rr = rows[c0:c1]
                     if sampler is None or opaque_max is not None:
-                        pts = (co0[rr][:, None, :] + t[c0:c1, :, None] * cd0[rr][:, None, :]).reshape(-1, 3)
+                        pts = (co0[rr][:, None, :]
+                               + t[c0:c1, :, None] * cd0[rr][:, None, :]).reshape(-1, 3)
                     if sampler is None:
                         out[c0:c1] = dens(pts).reshape(c1 - c0, k)
                         continue

@@ -808,7 +808,8 @@ class LineSigma:
                 rr, tt, okr = rows[rsel], t[rsel], ok[rsel]
                 s = obj.shape(rc.value(rr, tt - rc.tm[rr][:, None])) * okr
                 if obj.texture is not None:
-                    p = np.take(rc.o, rr, axis=0)[:, None, :] + tt[..., None] * np.take(rc.d, rr, axis=0)[:, None, :]
+                    p = (np.take(rc.o, rr, axis=0)[:, None, :]
+                         + tt[..., None] * np.take(rc.d, rr, axis=0)[:, None, :])
                     s = s * obj.tau(obj.texture_value(p.reshape(-1, 3))).reshape(s.shape)
                 out[rsel] += obj.sigma0 * s
             else:
@@ -824,6 +825,8 @@ class LineSigma:
         coefficients instead of per sample: on the target cloud's columns 3.5x faster than
         gathering every sample's coefficients)."""
         n = len(rr)
+        if n == 0:
+            return np.zeros(0)
         order = None
         if n > 1 and np.any(rr[1:] < rr[:-1]):
             order = np.argsort(rr, kind="stable")
