@@ -168,6 +168,14 @@ def test_step_optical_depths_are_the_brute_force_integral():
         e1, e2, e4 = (err(cell / k) for k in (1, 2, 4))
         assert e1.max() >= 2.5 * e2.max() and e2.max() >= 2.5 * e4.max()
         assert np.all(e2 <= 0.01 + 0.005 * want)
+    # a shadow ray that misses the cloud (its clip range empty: another object's point, in a
+    # scene of several) holds nothing, not NaN
+    far = np.array([[lo[0] - 5.0, lo[1] - 5.0, lo[2] - 5.0]])
+    up = np.array([[0.0, 0.0, 1.0]])
+    rc = zscan.RayCoefficients(co, far, up, np.arange(co.npert), t_lo=np.zeros(1),
+                               t_hi=np.full(1, np.inf))
+    got = zscan.step_optical_depths(co, rc, np.arange(1), np.linspace(0.0, 1.0, 9)[None, :])
+    assert np.array_equal(got, np.zeros((1, 8)))
 
 
 def test_decay_factor_ramp_is_the_steps_exact_integral():

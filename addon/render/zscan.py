@@ -904,7 +904,9 @@ def step_optical_depths(obj, rc, rows, edges):
     midpoint, weighted by the soft factor there) x the step's length.  The shadow rays of
     textured dense media (lighting.marched_optical_depth): the soft edge's steep entry into the
     medium is integrated, only the texture sampled."""
-    e = np.clip(edges, rc.clip0[rows, None], rc.clip1[rows, None])
+    lo, hi = rc.clip0[rows, None], rc.clip1[rows, None]
+    # a ray the medium cannot be on (an empty clip range: inf, -inf) gets steps of no length
+    e = np.where(hi >= lo, np.clip(edges, lo, hi), edges[:, :1])
     L = e[:, 1:] - e[:, :-1]
     mid = 0.5 * (e[:, 1:] + e[:, :-1])
     tm = rc.tm[rows, None]
