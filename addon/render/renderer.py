@@ -45,6 +45,12 @@ TAIL_PASSES = 4                 # a ray's passes before its passes get TAIL_WIDT
 TAIL_WIDTH = 4
 EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along
 ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries differ by more: exact
+#: below this render tolerance every medium takes exact shadow rays where the light grids' lookups
+#: spread (the grids stop refining at light tolerance 0.01: see _build_rig)
+FINE_EXACT_TOL = 1e-3
+#: ... and a lookup takes one where its columns' transmittances spread by more than this x the
+#: render tolerance (weighted as LightRig's exact_spread; it never loosens that)
+FINE_EXACT_SPREAD = 30.0
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
@@ -511,8 +517,18 @@ class _Renderer:
         h_along = self.rig.h_along
         if self.volumes:
             h_along = max(h_along, grid_spacing(self.rig.bounds, dict(q, tolerance=1.0))[1])
+        # Below FINE_EXACT_TOL any medium's grid is the error's floor: it refines no further
+        # (light tolerance 0.01 and 6e6 nodes), and the target cloud rendered at tolerances 1e-3,
+        # 3e-4 and 1e-4 erred 0.048, 0.047 and 0.048 % against a reference with exact shadow rays
+        # (itself within 2e-5 of brute force on its crop; the grid-only reference 0.15 % off it;
+        # with them 0.048, 0.015, 0.014 %).  Untextured media only, whose shadow rays integrate
+        # exactly along lines: a texture spreads every lookup's columns (at 30x tolerance 1e-4
+        # every lookup of the camera inside the demo cloud took a marched shadow ray: 2.5 -> 71 s)
+        fine = self.st.tol < FINE_EXACT_TOL and not any(o.texture is not None for o in self.volumes)
+        if fine:
+            self.rig.exact_spread = min(self.rig.exact_spread, FINE_EXACT_SPREAD * self.st.tol)
         if self.volumes and (max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
-                             or self.hard_edged):
+                             or self.hard_edged or fine):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light, a textured one on average): its terminator and its
             # self-shadows' edges are sharper than the grid resolves, so the lookups the
@@ -560,6 +576,8 @@ class _Renderer:
                                          span=_medium_span(self.volumes), share=share)
             if self.rig.exact is not None:
                 self.rig_surfaces.exact = through_volumes
+                self.rig_surfaces.exact_spread = min(self.rig_surfaces.exact_spread,
+                                                     self.rig.exact_spread)
 
     # ------------------------------------------------------------------------------------------
     def run(self):
