@@ -404,15 +404,33 @@ def test_film_transparent_leaves_out_the_background():
 
 
 def test_early_termination_error_is_bounded_by_epsilon():
+    # (at a tolerance above epsilon: below, the tolerance stops the rays, the test after this)
     obj = ellipsoid((2, 1.5, 1), None, 6.0, albedo=[0.5, 0.7, 1.0])
     obj["perturbations"] = [{"center": [0.5, 0, 0.5], "radii": [0.8, 0.8, 0.8], "amplitude": -2}]
-    exact = render_scene(make_scene([obj], background=[1, 1, 1]))
+    exact = render_scene(make_scene([obj], background=[1, 1, 1], render={"tolerance": 0.1}))
     for eps in (0.01, 0.05):
         early = render_scene(make_scene([obj], background=[1, 1, 1],
-                                        render={"transmittance_epsilon": eps}))
+                                        render={"transmittance_epsilon": eps, "tolerance": 0.1}))
         # what is left out is at most eps times the brightest source behind (ambient 1, bg 1)
         assert np.abs(early.rgba - exact.rgba).max() <= eps + 1e-6
         assert early.stats["terminated_rays"] > 0
+
+
+def test_a_tolerance_below_epsilon_stops_the_rays_at_the_tolerance():
+    """A ray stops below min(transmittance_epsilon, tolerance): a sun-lit soft-edged cloud at
+    tolerance 1e-4 with epsilon 0.05, against the same render never stopping its rays: what
+    they leave out is at most the tolerance times what lies behind (the background 1, the
+    cloud's own light below it); it was epsilon's (4.9e-2 here; the target cloud at tolerance
+    1e-4 erred 1.41x it with epsilon 1e-3)."""
+    obj = ellipsoid((2, 1.5, 1), None, 6.0, albedo=[0.5, 0.7, 1.0], edge=0.2)
+    lights = [{"type": "ambient", "color": [0.3, 0.3, 0.3]},
+              {"type": "sun", "direction": [-0.3, 0.5, -1.0], "irradiance": 2.0}]
+    render = {"tolerance": 1e-4}
+    exact = render_scene(make_scene([obj], background=[1, 1, 1], render=render, lights=lights))
+    early = render_scene(make_scene([obj], background=[1, 1, 1], lights=lights,
+                                    render=dict(render, transmittance_epsilon=0.05)))
+    assert early.stats["terminated_rays"] > 0 and early.stats["mode"] == "marched"
+    assert np.abs(early.rgba - exact.rgba).max() <= 1e-4
 
 
 def test_samples_per_pixel_average_subpixel_rays():

@@ -90,8 +90,12 @@ class _Settings:
     def __init__(self, scene, cscene, camera):
         r = scene.get("render", {}) or {}
         self.spp = int(r.get("samples_per_pixel", 1))
-        self.eps = float(r.get("transmittance_epsilon", 1e-3))
         self.tol = float(r.get("tolerance", 1e-3))
+        # a ray stops below epsilon, or below the tolerance where that is smaller: what the rays
+        # leave out is at most epsilon of the light behind them, which a finer tolerance cannot
+        # take (the target cloud at tolerance 1e-4 erred 1.41x it with epsilon 1e-3 against a
+        # reference stopping at 1e-6, 0.23x with 1e-4; at 3e-4 0.51x, 0.23x with 7.5e-5)
+        self.eps = min(float(r.get("transmittance_epsilon", 1e-3)), self.tol)
         self.max_step = r.get("max_step")
         self.jitter = bool(r.get("jitter", True))
         self.seed = int(r.get("seed", 0))
