@@ -524,6 +524,8 @@ def write_report(data, a, cfg, suffix):
     except ValueError:
         pass
     cmd = f"{exe} bench/speed_vs_error.py" + (" --quick" if a.quick else "")
+    if getattr(a, "plan", "full") != "full":
+        cmd += f" --plan {a.plan}"
     if getattr(a, "tag", ""):
         cmd += f" --tag {a.tag}"
     if a.scenes != ",".join(scenes.SCENES):
