@@ -45,9 +45,10 @@ TAIL_PASSES = 4                 # a ray's passes before its passes get TAIL_WIDT
 TAIL_WIDTH = 4
 EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along
 ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries differ by more: exact
-#: below this render tolerance every medium takes exact shadow rays where the light grids' lookups
-#: spread (the grids stop refining at light tolerance 0.01: see _build_rig)
-FINE_EXACT_TOL = 1e-3
+#: below this render tolerance untextured media take exact shadow rays where the light grids'
+#: lookups spread (the grids stop refining at light tolerance 0.01, and err about 0.2 % on the
+#: cloud of 1000 bulges before that: see _build_rig)
+FINE_EXACT_TOL = 4e-3
 #: ... and a lookup takes one where its columns' transmittances spread by more than this x the
 #: render tolerance (weighted as LightRig's exact_spread; it never loosens that)
 FINE_EXACT_SPREAD = 30.0
@@ -525,9 +526,13 @@ class _Renderer:
         # (light tolerance 0.01 and 6e6 nodes), and the target cloud rendered at tolerances 1e-3,
         # 3e-4 and 1e-4 erred 0.048, 0.047 and 0.048 % against a reference with exact shadow rays
         # (itself within 2e-5 of brute force on its crop; the grid-only reference 0.15 % off it;
-        # with them 0.048, 0.015, 0.014 %).  Untextured media only, whose shadow rays integrate
-        # exactly along lines: a texture spreads every lookup's columns (at 30x tolerance 1e-4
-        # every lookup of the camera inside the demo cloud took a marched shadow ray: 2.5 -> 71 s)
+        # with them 0.048, 0.015, 0.014 % when they started below 1e-3); the cloud of 1000
+        # bulges, whose grid errs sooner, 0.30 / 0.15 % at 3e-3 / 1e-3 (0.20 / 0.082 % with
+        # them, 3x / 2x the time: each of its shadow rays carries its 1000 perturbations; the
+        # target 0.079 / 0.050 -> 0.026 / 0.021 %, +18 %).  Untextured media only, whose shadow
+        # rays integrate exactly along lines: a texture spreads every lookup's columns (at 30x
+        # tolerance 1e-4 every lookup of the camera inside the demo cloud took a marched shadow
+        # ray: 2.5 -> 71 s)
         fine = self.st.tol < FINE_EXACT_TOL and not any(o.texture is not None for o in self.volumes)
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, FINE_EXACT_SPREAD * self.st.tol)
