@@ -50,8 +50,9 @@ ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries dif
 #: cloud of 1000 bulges before that: see _build_rig)
 FINE_EXACT_TOL = 4e-3
 #: ... and a lookup takes one where its columns' transmittances spread by more than this x the
-#: render tolerance (weighted as LightRig's exact_spread; it never loosens that)
-FINE_EXACT_SPREAD = 30.0
+#: render tolerance (weighted as LightRig's exact_spread; it never loosens that).  30 left the
+#: side-lit sphere of sigma 20 at tolerance 3e-4 at 2.19x it, 10 at 0.91x (3: 0.83x)
+FINE_EXACT_SPREAD = 10.0
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
