@@ -394,13 +394,13 @@ class _Grid:
             if lines is not None:
                 along, t_lo, t_hi, opaque_max = lines
                 sampler = along(co, cd, t_lo[fcp], t_hi[fcp])
-            co0, cd0 = co, cd
+            nrm = np.linalg.norm(cd, axis=1)         # world length per unit t of each column
 
             def sig_rows(t, rows=None):
                 """sig at t (columns, k) of the group's columns rows (all of them by default):
                 each column's k points, in calls of about _GROUP points (whole columns)."""
                 nonlocal cnt
-                rows = np.arange(len(co0)) if rows is None else rows
+                rows = np.arange(len(co)) if rows is None else rows
                 nc, k = t.shape
                 out = np.empty((nc, k))
                 step = max(1, _GROUP // k)
@@ -410,8 +410,8 @@ class _Grid:
                     c1 = min(nc, c0 + step)
                     rr = rows[c0:c1]
                     if sampler is None or opaque_max is not None:
-                        pts = (co0[rr][:, None, :]
-                               + t[c0:c1, :, None] * cd0[rr][:, None, :]).reshape(-1, 3)
+                        pts = (co[rr][:, None, :]
+                               + t[c0:c1, :, None] * cd[rr][:, None, :]).reshape(-1, 3)
                     if sampler is None:
                         out[c0:c1] = dens(pts).reshape(c1 - c0, k)
                         continue
@@ -433,7 +433,7 @@ class _Grid:
             # an entry anywhere in it may miss (a soft edge's extinction rises from 0 at the
             # entry: quadratic convergence, a hard edge's linear); a column is refined until
             # that is below _FINE_ENTRY_TAU
-            sb = sg[np.arange(len(fcp)), m1] * np.linalg.norm(cd, axis=1)
+            sb = sg[np.arange(len(fcp)), m1] * nrm
             need = np.nonzero(found & (m1 > 0))[0]
             for _ in range(_FINE_BISECT):
                 need = need[sb[need] * (b[need] - a[need]) > _FINE_ENTRY_TAU]
@@ -445,20 +445,20 @@ class _Grid:
                 sm = sig_rows(mid[:, None], need)[:, 0]
                 inside = sm > 0
                 b[need] = np.where(inside, mid, b[need])
-                sb[need] = np.where(inside, sm * np.linalg.norm(cd[need], axis=1), sb[need])
+                sb[need] = np.where(inside, sm * nrm[need], sb[need])
                 a[need] = np.where(inside, a[need], mid)
             # a genuine entry: no medium at the start of the window (else the steep rise lies
             # inside the medium and the shift model does not apply: such columns keep trilinear
             # lookups)
             keep = np.nonzero(found & (m1 > 0))[0]
-            fcp, klop, co, cd, e = fcp[keep], klop[keep], co[keep], cd[keep], b[keep]
+            fcp, klop, e = fcp[keep], klop[keep], b[keep]
             tau_pre = tf[fcp, klop].astype(np.float64)
             # window: to the node after tau saturates, at most _FINE_CELLS cells
             sat = tf[fcp] >= (tau_pre + _FINE_SAT)[:, None]
             ksat = np.where(sat.any(axis=1), np.argmax(sat, axis=1), nw - 1)
             D = np.clip(t0 + (ksat + 1) * ht - e, 0.25 * ht, _FINE_CELLS * ht)
             dl = D / _FINE_M
-            ds = dl * np.linalg.norm(cd, axis=1)
+            ds = dl * nrm[keep]
             # tau summed interval after interval from tau_pre (midpoint rule: exact for an
             # extinction linear across an interval, a soft edge's ramp or a hard edge's
             # constant from the entry on; two samples an interval moved the side-lit spheres'

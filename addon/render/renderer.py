@@ -534,7 +534,8 @@ class _Renderer:
         # rays integrate exactly along lines: a texture spreads every lookup's columns (at 30x
         # tolerance 1e-4 every lookup of the camera inside the demo cloud took a marched shadow
         # ray: 2.5 -> 71 s)
-        fine = self.st.tol < FINE_EXACT_TOL and not any(o.texture is not None for o in self.volumes)
+        textured = any(o.texture is not None for o in self.volumes)
+        fine = self.st.tol < FINE_EXACT_TOL and not textured
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, FINE_EXACT_SPREAD * self.st.tol)
         if self.volumes and (max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
@@ -554,7 +555,6 @@ class _Renderer:
             # alone, 0.80 % so).  Opaque objects (which the grids hold as media of no
             # transmittance) are traced exactly along the shadow rays too
             vols = self.volumes
-            textured = any(o.texture is not None for o in vols)
             h_march = EXACT_MARCH_STEP * self.rig.h_along
 
             def through_volumes(points, dirs, dist, rest=None):

@@ -774,9 +774,11 @@ class LineSigma:
                                      t_hi=t_hi)
             if rc is None or rc.K > self.MAX_SLOT_SHARE * obj.npert:
                 # F at points (objects.F: its matrix products, or its bricks' lists with many
-                # perturbations), the lines only placing them
-                lines = RayCoefficients(obj, origins, dirs, np.zeros(0, dtype=np.int64))
-                b0, b1 = qd.box_span(lines.o, lines.d, *obj.box)
+                # perturbations), the lines (object space) only placing them
+                Minv = obj.Minv
+                lines = (qd.transform(origins, Minv[:3, :3], Minv[:3, 3]),
+                         qd.transform(dirs, Minv[:3, :3]))
+                b0, b1 = qd.box_span(*lines, *obj.box)
                 self.parts.append((obj, None, lines, np.maximum(b0, t_lo), np.minimum(b1, t_hi)))
                 continue
             # the object's box (outside it sigma_world holds nothing) and the caller's range
@@ -799,18 +801,15 @@ class LineSigma:
             if rc is None:
                 idx = np.nonzero(ok)
                 rr, tt = rows[idx[0]], t[idx]
-                p = np.take(lines.o, rr, axis=0) + tt[:, None] * np.take(lines.d, rr, axis=0)
+                p = np.take(lines[0], rr, axis=0) + tt[:, None] * np.take(lines[1], rr, axis=0)
                 out[idx] += obj.sigma(p)
                 continue
             if t.ndim == 2:
                 # whole rows (their coefficients once per row), the samples outside masked
                 rsel = np.nonzero(ok.any(axis=1))[0]
-                rr, tt, okr = rows[rsel], t[rsel], ok[rsel]
-                s = obj.shape(rc.value(rr, tt - rc.tm[rr][:, None])) * okr
-                if obj.texture is not None:
-                    p = (np.take(rc.o, rr, axis=0)[:, None, :]
-                         + tt[..., None] * np.take(rc.d, rr, axis=0)[:, None, :])
-                    s = s * obj.tau(obj.texture_value(p.reshape(-1, 3))).reshape(s.shape)
+                okr = ok[rsel]
+                s = np.zeros(okr.shape)
+                s[okr] = self._rows(obj, rc, rows[rsel], t[rsel], okr)
                 out[rsel] += obj.sigma0 * s
             else:
                 i = np.nonzero(ok)[0]
@@ -841,20 +840,24 @@ class LineSigma:
             col = np.arange(L)
             valid = col[None, :] < lens[runs, None]
             idx = starts[runs, None] + np.minimum(col[None, :], lens[runs, None] - 1)
-            lr = rr[starts[runs]]
-            t2 = tt[idx]
-            s2 = obj.shape(rc.value(lr, t2 - rc.tm[lr][:, None]))
-            vi = idx[valid]
-            sv = s2[valid]
-            if obj.texture is not None:
-                p = np.take(rc.o, rr[vi], axis=0) + tt[vi, None] * np.take(rc.d, rr[vi], axis=0)
-                sv = sv * obj.tau(obj.texture_value(p))
-            res[vi] = sv
+            res[idx[valid]] = LineSigma._rows(obj, rc, rr[starts[runs]], tt[idx], valid)
         if order is not None:
             back = np.empty(n)
             back[order] = res
             res = back
         return res
+
+    @staticmethod
+    def _rows(obj, rc, rr, t2, valid):
+        """The soft factor times the texture at t2 (m, k) of lines rr (m,), F from each row's
+        coefficients, at the samples valid (m, k) (1-D, in their order): the texture is looked
+        up only there."""
+        s = obj.shape(rc.value(rr, t2 - rc.tm[rr][:, None]))[valid]
+        if obj.texture is not None:
+            ri = np.nonzero(valid)[0]
+            p = np.take(rc.o, rr[ri], axis=0) + t2[valid][:, None] * np.take(rc.d, rr[ri], axis=0)
+            s = s * obj.tau(obj.texture_value(p))
+        return s
 
 
 def line_optical_depth(obj, origins, dirs, dist, steps=8):
