@@ -579,6 +579,20 @@ def test_dense_textured_side_lit_sphere_within_the_tolerance(sigma, tol, h):
     assert _side_lit_error(sigma, tol, "sun", textured=True, h=h) <= tol
 
 
+@pytest.mark.parametrize("sigma,tol", [(4.0, 1e-3), (4.0, 3e-4), (20.0, 3e-4)])
+def test_a_textured_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol):
+    """The textured side-lit sphere at tolerances where the light grid (refining no further
+    below render tolerance 1e-3) cannot follow the texture's shadows between its columns: on
+    the grid alone the sphere of sigma 4 (not dense: no exact shadow rays of its own) erred
+    1.04x its tolerance of 1e-3 and 3.35x that of 3e-4.  Below renderer.FINE_EXACT_TOL_TEXTURED
+    the lookups whose columns spread take marched shadow rays, in steps shrinking with the
+    tolerance below EXACT_MARCH_TOL: 0.36x / 0.48x, and the sphere of sigma 20 at 3e-4 0.70x
+    (0.95x with the marched steps of coarser tolerances).  Truth: the brute force of
+    _side_lit_sphere_truth_alpha with the texture (steps of 0.002; 0.001 changes the errors by
+    < 1 % of the tolerance)."""
+    assert _side_lit_error(sigma, tol, "sun", textured=True) <= tol
+
+
 def test_hard_edged_side_lit_sphere_within_the_tolerance():
     """The side-lit sphere (sigma 4, sun and sky) with a hard edge: its surface puts a kink in
     the light grid's optical depth along every column that crosses it, which trilinear

@@ -49,6 +49,14 @@ ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries dif
 #: lookups spread (the grids stop refining at light tolerance 0.01, and err about 0.2 % on the
 #: cloud of 1000 bulges before that: see _build_rig)
 FINE_EXACT_TOL = 4e-3
+#: ... textured media below this one (their shadow rays are marched, several times the cost):
+#: the grids' lateral interpolation of a texture's shadows left the demo cumulus 0.070 % off an
+#: all-exact reference at tolerances 3e-4 and 1e-4 (see _build_rig)
+FINE_EXACT_TOL_TEXTURED = 2e-3
+#: textured media's marched shadow rays take steps of EXACT_MARCH_STEP x the grid's along-light
+#: spacing, x sqrt(tolerance / this) below it (the grid's spacing refines no further there), down
+#: to a quarter of it
+EXACT_MARCH_TOL = 4e-4
 #: ... and a lookup takes one where its columns' transmittances spread by more than this x the
 #: render tolerance (weighted as LightRig's exact_spread; it never loosens that).  30 left the
 #: side-lit sphere of sigma 20 at tolerance 3e-4 at 2.19x it, 10 at 0.91x (3: 0.83x)
@@ -530,12 +538,17 @@ class _Renderer:
         # with them 0.048, 0.015, 0.014 % when they started below 1e-3); the cloud of 1000
         # bulges, whose grid errs sooner, 0.30 / 0.15 % at 3e-3 / 1e-3 (0.20 / 0.082 % with
         # them, 3x / 2x the time: each of its shadow rays carries its 1000 perturbations; the
-        # target 0.079 / 0.050 -> 0.026 / 0.021 %, +18 %).  Untextured media only, whose shadow
-        # rays integrate exactly along lines: a texture spreads every lookup's columns (at 30x
-        # tolerance 1e-4 every lookup of the camera inside the demo cloud took a marched shadow
-        # ray: 2.5 -> 71 s)
+        # target 0.079 / 0.050 -> 0.026 / 0.021 %, +18 %).  Textured media from
+        # FINE_EXACT_TOL_TEXTURED down: their shadow rays are marched (in steps that shrink below
+        # EXACT_MARCH_TOL) and a texture spreads most lookups' columns, so they cost more; but
+        # the grid's lateral interpolation of a texture's shadows is a floor of its own: against
+        # all-exact references (within 7e-5 of brute force on their crops) the fog scene erred
+        # 0.132 % at tolerance 1e-3 on the grid alone, 0.021 % so (2.6 -> 3.4 s at 320x180), the
+        # demo cumulus 0.070 / 0.070 % at 3e-4 / 1e-4, 0.008 / 0.003 % so (0.8 -> 4.1 s, 1.1 ->
+        # 9.9 s), the camera inside it 0.033 -> 0.016 % at 1e-3 (2.5 -> 23 s); the textured side-lit
+        # sphere of sigma 4 3.35x its tolerance of 3e-4 on the grid alone, 0.48x so
         textured = any(o.texture is not None for o in self.volumes)
-        fine = self.st.tol < FINE_EXACT_TOL and not textured
+        fine = self.st.tol < (FINE_EXACT_TOL_TEXTURED if textured else FINE_EXACT_TOL)
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, FINE_EXACT_SPREAD * self.st.tol)
         if self.volumes and (max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
@@ -555,7 +568,8 @@ class _Renderer:
             # alone, 0.80 % so).  Opaque objects (which the grids hold as media of no
             # transmittance) are traced exactly along the shadow rays too
             vols = self.volumes
-            h_march = EXACT_MARCH_STEP * self.rig.h_along
+            h_march = EXACT_MARCH_STEP * self.rig.h_along * float(np.clip(
+                math.sqrt(self.st.tol / EXACT_MARCH_TOL), 0.25, 1.0))
 
             def through_volumes(points, dirs, dist, rest=None):
                 if textured:
