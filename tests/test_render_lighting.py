@@ -626,14 +626,16 @@ def test_dense_hard_edged_side_lit_sphere_within_the_tolerance(sigma, tol, light
 
 
 @pytest.mark.parametrize("sigma,tol,h", [(20.0, 0.01, 0.004), (200.0, 0.01, 0.002),
-                                         (200.0, 0.003, 0.002)])
+                                         (200.0, 0.003, 0.002), (20.0, 0.001, 0.004)])
 def test_dense_textured_hard_edged_side_lit_sphere_within_the_tolerance(sigma, tol, h):
     """The hard-edged side-lit sphere with the noise texture on its density: the entry step's
     light at 4 depths and the untrusted entry-table lookups on (marched) shadow rays hold it
     too.  It erred 1.21 / 2.33 / 1.01 % at (sigma, tolerance) (20, 0.01) / (200, 0.01) /
-    (200, 0.003) before.  Truth: the brute force, its camera steps cut near the surface and
-    each shadow ray's last step ending at it (halving h changes it by 0.019 % at sigma 20,
-    0.037 % at sigma 200)."""
+    (200, 0.003) before; at (20, 0.001) 0.13 % until textured media took marched shadow rays
+    at fine tolerances (renderer.FINE_EXACT_TOL_TEXTURED): 0.090 %.  Truth: the brute force,
+    its camera steps cut near the surface and each shadow ray's last step ending at it
+    (halving h changes it by 0.019 % at sigma 20, 0.037 % at sigma 200; the error at (20,
+    0.001) by 0.4 % of itself)."""
     assert _side_lit_error(sigma, tol, "sun", textured=True, h=h, edge=0.0) <= tol
 
 
