@@ -543,9 +543,9 @@ class _Renderer:
         # EXACT_MARCH_TOL) and a texture spreads most lookups' columns, so they cost more; but
         # the grid's lateral interpolation of a texture's shadows is a floor of its own: against
         # all-exact references (within 7e-5 of brute force on their crops) the fog scene erred
-        # 0.132 % at tolerance 1e-3 on the grid alone, 0.021 % so (2.6 -> 3.4 s at 320x180), the
+        # 0.132 % at tolerance 1e-3 on the grid alone, 0.021 % so (1.1 -> 2.4 s at 320x180), the
         # demo cumulus 0.070 / 0.070 % at 3e-4 / 1e-4, 0.008 / 0.003 % so (0.8 -> 4.1 s, 1.1 ->
-        # 9.9 s), the camera inside it 0.033 -> 0.016 % at 1e-3 (2.5 -> 23 s); the textured
+        # 9.9 s), the camera inside it 0.033 -> 0.016 % at 1e-3 (1.3 -> 22 s); the textured
         # side-lit sphere of sigma 4 3.35x its tolerance of 3e-4 on the grid alone, 0.48x so
         textured = any(o.texture is not None for o in self.volumes)
         fine = self.st.tol < (FINE_EXACT_TOL_TEXTURED if textured else FINE_EXACT_TOL)
