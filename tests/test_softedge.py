@@ -96,3 +96,24 @@ def test_pass_mean_reads_a_cubic_midpoint_exactly():
     h = (x[:, 1] - x[:, 0])[:, None]
     # float32 F of magnitude 500 carries ~3e-5 of round-off into the differences
     assert np.allclose(misfit[:, 1:-1], 0.75 * np.abs(k3) * h ** 3, rtol=1e-3, atol=2e-3)
+
+
+def test_pass_mean_of_a_zero_length_step_whose_ends_differ_by_round_off():
+    """A zero-length step (a ray's interval ended inside the pass, or a refined step padded to
+    its group's sub-step count) has one depth at both ends, but F there can come from two
+    evaluations that sum the perturbations in different orders (a pass's against a refinement's
+    F) and differ by round-off.  Its slope is 0 all the same: every mean is what it is with the
+    two values equal, finite (a slope of round-off over the 1e-30 floor of a length made the
+    curvature overflow and the image NaN)."""
+    m, C, w = 50, 8, 0.05
+    rng = np.random.default_rng(7)
+    x = np.sort(rng.uniform(0.0, 1.0, (m, C + 1)), axis=1)
+    x[:, -3:] = x[:, -3:-2]                      # the last two steps of no length
+    F = (rng.uniform(0.5, 2.0, (m, 1)) * (x - 0.5) ** 2 - 0.05).astype(np.float32)
+    F[:, -3:] = F[:, -3:-2]
+    s_equal, _ = softedge.pass_mean(F, x, w)
+    G = F.copy()
+    G[:, -1] *= np.float32(1.0 + 1e-6)             # round-off at one end of a zero-length step
+    s, misfit = softedge.pass_mean(G, x, w)
+    assert np.all(np.isfinite(s)) and np.all(np.isfinite(np.nan_to_num(misfit, nan=0.0)))
+    assert np.max(np.abs(s - s_equal)) < 1e-5

@@ -112,8 +112,9 @@ def pass_mean(Fb, bnd, edge, with_misfit=True):
     g0 = np.ascontiguousarray(g[:, :-1])
     g1 = np.ascontiguousarray(g[:, 1:])
     live = L > 0
-    # a zero-length step has g0 = g1: its slope is 0
-    d = (g1 - g0) / np.maximum(L, f32(1e-30))
+    # a zero-length step's slope is 0 (its ends' F may come from evaluations summing the
+    # perturbations in another order: g0 and g1 can differ by round-off)
+    d = np.where(live, (g1 - g0) / np.maximum(L, f32(1e-30)), f32(0.0))
     m, C = L.shape
     # second divided differences at the inner boundaries (between steps j-1 and j), padded
     # with zeros at the pass's ends
