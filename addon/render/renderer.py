@@ -44,6 +44,9 @@ SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty sp
 TAIL_PASSES = 4                 # a ray's passes before its passes get TAIL_WIDTH times longer
 TAIL_WIDTH = 4
 EXACT_MARCH_STEP = 1.0          # textured media's exact shadow rays: steps of this x the grid's along
+#: ... x sqrt(tolerance / this) below it (the grid's spacing refines no further there), down to
+#: a quarter of it
+EXACT_MARCH_TOL = 4e-4
 ENTRY_EXACT_CELLS = 1.0         # hard edges: lookups whose columns' entries differ by more: exact
 #: below this render tolerance untextured media take exact shadow rays where the light grids'
 #: lookups spread (the grids stop refining at light tolerance 0.01, and err about 0.2 % on the
@@ -53,10 +56,6 @@ FINE_EXACT_TOL = 4e-3
 #: the grids' lateral interpolation of a texture's shadows left the demo cumulus 0.070 % off an
 #: all-exact reference at tolerances 3e-4 and 1e-4 (see _build_rig)
 FINE_EXACT_TOL_TEXTURED = 2e-3
-#: textured media's marched shadow rays take steps of EXACT_MARCH_STEP x the grid's along-light
-#: spacing, x sqrt(tolerance / this) below it (the grid's spacing refines no further there), down
-#: to a quarter of it
-EXACT_MARCH_TOL = 4e-4
 #: ... and a lookup takes one where its columns' transmittances spread by more than this x the
 #: render tolerance (weighted as LightRig's exact_spread; it never loosens that).  30 left the
 #: side-lit sphere of sigma 20 at tolerance 3e-4 at 2.19x it, 10 at 0.91x (3: 0.83x)
@@ -568,8 +567,8 @@ class _Renderer:
             # alone, 0.80 % so).  Opaque objects (which the grids hold as media of no
             # transmittance) are traced exactly along the shadow rays too
             vols = self.volumes
-            h_march = EXACT_MARCH_STEP * self.rig.h_along * float(np.clip(
-                math.sqrt(self.st.tol / EXACT_MARCH_TOL), 0.25, 1.0))
+            h_march = EXACT_MARCH_STEP * self.rig.h_along * min(
+                1.0, max(0.25, math.sqrt(self.st.tol / EXACT_MARCH_TOL)))
 
             def through_volumes(points, dirs, dist, rest=None):
                 if textured:
