@@ -519,49 +519,54 @@ class RayCoefficients:
     def piece_lower_bounds(self, r, edges):
         """Conservative lower bound of F over each piece [edges[:, j], edges[:, j+1]] of rows r
         (edges (m, C+1), nondecreasing): what `bounds` gives piece by piece, the lower side
-        only, each quadric evaluated once at each edge (neighbouring pieces share it) and its
-        vertex placed in the one piece that holds it.  A term f max(q, 0)^3 is smallest where
-        s q is (s the sign of f): at a piece's ends or at the vertex of s q when s q is convex."""
+        only, each quadric evaluated once at each edge (neighbouring pieces share it) and at
+        its vertex clipped into each piece.  A term f max(q, 0)^3 is smallest where s q is
+        largest (s = -sign f): at a piece's ends or, where s q is concave, at its vertex --
+        which, clipped into the piece, is one of the ends or the vertex itself, and where s q
+        is convex lies between the ends' values (so taking the largest of the three is right
+        either way)."""
         m, n1 = edges.shape
         out = np.empty((m, n1 - 1))
         for sl, w in self.groups(r, n1):
-            rr, ue = r[sl], edges[sl]
-            bc = np.take(self.base, rr, axis=0)
-            out[sl] = self._piece_min(bc[:, 0], bc[:, 1], bc[:, 2], ue)
+            rr = r[sl]
+            # pieces along the first axis, rows along the second: every operation below runs
+            # its inner loop over the rows (on (m, C) arrays a per-row (m, 1) operand made
+            # numpy loop over the C pieces of each row; with the vertices found by a clip
+            # instead of gathered, the dense target's bounds 16 -> 10 ms a render)
+            ue = np.ascontiguousarray(edges[sl].T)                      # (C + 1, m)
+            e0, e1 = ue[:-1], ue[1:]
+            bc = np.take(self.base, rr, axis=0).T
+            acc = self._piece_extreme(bc[0], bc[1], bc[2], ue, np.minimum)
             if w:
-                A, B, C, amp = (np.take(x, rr, axis=0) for x in self._narrow(False, w))
-                # slot by slot on (m, C) rows (a (m, C + 1, w) broadcast ran inner loops of w:
-                # the dense target's piece bounds 21 -> 15 ms a render)
-                acc = out[sl]
+                A, B, C, amp = (np.ascontiguousarray(np.take(x, rr, axis=0).T)
+                                for x in self._narrow(False, w))
+                s = np.where(amp < 0, 1.0, -1.0)
                 for k in range(w):
-                    s = np.where(amp[:, k] < 0, -1.0, 1.0)
-                    g = self._piece_min(s * A[:, k], s * B[:, k], s * C[:, k], ue)   # (m, C)
-                    g *= s[:, None]                                 # back to q: min or max
+                    g = self._piece_extreme(s[k] * A[k], s[k] * B[k], s[k] * C[k], ue,
+                                            np.maximum)
+                    g *= s[k]                                   # back to q: its max or min
                     np.maximum(g, 0.0, out=g)
-                    acc += amp[:, k:k + 1] * (g * g * g)
-                out[sl] = acc
+                    g *= g * g
+                    g *= amp[k]
+                    acc += g
+            out[sl] = acc.T
         return out
 
     @staticmethod
-    def _piece_min(a, b, c, ue):
-        """Minimum of a u^2 + b u + c over each piece of ue (m, C+1); a, b, c (m,), the result
-        (m, C)."""
-        v = (a[:, None] * ue + b[:, None]) * ue + c[:, None]
-        lo = np.minimum(v[:, :-1], v[:, 1:])
-        # a convex quadratic's vertex, in the piece that holds it (strictly inside: at an edge
-        # the edge's value is the vertex's); only vertices within the pieces' span have one
+    def _piece_extreme(a, b, c, ue, pick):
+        """pick (np.minimum or np.maximum) of a u^2 + b u + c over each piece of ue (C+1, m)
+        when the quadratic's vertex is that extreme (convex for the minimum, concave for the
+        maximum), a bound on the same side in any case: the values at both ends and at the
+        vertex clipped into the piece; a, b, c (m,), the result (C, m)."""
+        v = (a * ue + b) * ue + c
         with np.errstate(divide="ignore", invalid="ignore"):
-            us = np.where(a > 0, -b / (2 * a), np.nan)
-            inside = (a > 0) & (us > ue[:, 0]) & (us < ue[:, -1])
-        if np.any(inside):
-            i = np.nonzero(inside)[0]
-            usi = us[i]
-            j = (ue[i] < usi[:, None]).sum(axis=1) - 1     # the piece whose start is below it
-            vs = c[i] - b[i] * b[i] / (4 * a[i])
-            hit = (j >= 0) & (j < ue.shape[1] - 1)
-            hit[hit] = usi[hit] < ue[i[hit], j[hit] + 1]
-            lo[i[hit], j[hit]] = np.minimum(lo[i[hit], j[hit]], vs[hit])
-        return lo
+            us = -b / (2.0 * a)
+        us = np.where(np.isfinite(us), us, ue[0])            # a = 0: no vertex (an end)
+        uc = np.maximum(us, ue[:-1])
+        np.minimum(uc, ue[1:], out=uc)
+        vc = (a * uc + b) * uc + c
+        out = pick(v[:-1], v[1:])
+        return pick(out, vc, out=out)
 
     def slope_bounds(self, r, u0, u1):
         """Conservative range of dF/du over [u0, u1] on rays r: F' = 2 a u + b +
