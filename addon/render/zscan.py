@@ -111,20 +111,26 @@ def decay_factor_ramp(beta, tau, ramp, kappa=None):
     (1 + ramp (x - 1/2)) (|ramp| <= 2), and whose source's logarithm may curve across it, the
     source exp(-beta (x - 1/2) - kappa (x - 1/2)^2) (|kappa| <= 4; None: 0): the source's exact
     weight sigma(x) exp(-tau(x)) against that, relative to its weight alone (8-point
-    Gauss-Legendre: 1e-4 relative up to tau 8 without kappa, 2e-4 with it, float32)."""
+    Gauss-Legendre: 1e-4 relative up to tau 8 without kappa, 2e-4 with it, float32); the
+    arguments (n,) arrays."""
     f32 = np.float32
-    beta = np.clip(np.asarray(beta, dtype=f32), f32(-4.0), f32(4.0))[..., None]
-    tau = np.asarray(tau, dtype=f32)[..., None]
-    r = np.clip(np.asarray(ramp, dtype=f32), f32(-2.0), f32(2.0))[..., None]
-    x = _GL_X
+    beta = np.clip(np.asarray(beta, dtype=f32), f32(-4.0), f32(4.0))
+    tau = np.asarray(tau, dtype=f32)
+    r = np.clip(np.asarray(ramp, dtype=f32), f32(-2.0), f32(2.0))
+    # (points, steps) arrays, the steps along the second axis: every operation runs its inner
+    # loop over the steps (with the 8 points last, numpy looped over them step by step: 2x
+    # the time)
+    x = _GL_X[:, None]
     y = x - f32(0.5)
-    w = (f32(1.0) + r * y) * np.exp(-tau * ramp_depth(x, r))
+    w = f32(1.0) + y * r
+    w *= np.exp(-tau * ramp_depth(x, r))
     e = beta * y
     if kappa is not None:
-        e = e + np.clip(np.asarray(kappa, dtype=f32), f32(-4.0), f32(4.0))[..., None] * (y * y)
-    num = (w * np.exp(-e)) @ _GL_W
-    den = w @ _GL_W
-    return num / np.maximum(den, f32(1e-30))
+        e += np.clip(np.asarray(kappa, dtype=f32), f32(-4.0), f32(4.0)) * (y * y)
+    np.negative(e, out=e)
+    np.exp(e, out=e)
+    e *= w
+    return (_GL_W @ e) / np.maximum(_GL_W @ w, f32(1e-30))
 
 
 def _quadratic_roots(a, b, c):
