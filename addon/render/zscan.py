@@ -894,9 +894,11 @@ def line_optical_depth(obj, origins, dirs, dist, steps=8):
     a, b = a[rows], b[rows]
     tm = rc.tm[rows]
     if obj.edge > 0:
-        # the steps' ends and midpoints in one evaluation of F (even and odd columns)
+        # the steps' ends and midpoints in one evaluation of F (even and odd columns), in
+        # float32 as step_mean takes it (F summed in float64 and rounded differs from F summed
+        # in float32 by a few units of its terms' 1e-7: far below the band's width)
         x = np.arange(2 * steps + 1) / (2 * steps)
-        Fx = rc.value(rows, a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None])
+        Fx = rc.value32(rows, a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None])
         s = softedge.step_mean(Fx[:, 0:-1:2], Fx[:, 1::2], Fx[:, 2::2], obj.edge).astype(np.float64)
         out[rows] = obj.sigma0 * (b - a) / steps * s.sum(axis=1)
     else:
