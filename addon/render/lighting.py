@@ -62,6 +62,12 @@ _REC_WIDTH = 36
 _DISK7 = None
 
 
+def _corner_sum(w, v):
+    """sum over the four corners (first axis) of w * v, (4, n) arrays: (w0 v0 + w1 v1) + (w2 v2
+    + w3 v3)."""
+    return (w[0] * v[0] + w[1] * v[1]) + (w[2] * v[2] + w[3] * v[3])
+
+
 def hg(cos_theta, g):
     """Henyey-Greenstein phase function, normalized: Int_sphere hg dOmega = 1, mean cosine = g.
 
@@ -258,16 +264,20 @@ class _Grid:
         one = f32(1.0)
         M = _FINE_M
         tab = F["table"]
-        # the lookups' cells' records, one gather (_REC)
-        rec = np.take(F["rec"], row[S], axis=0)
+        # the lookups' cells' records, one gather (_REC), as (field, lookup): corners along the
+        # first axis and lookups along the second, so that every operation below runs its inner
+        # loop over the lookups (on (n, 4) arrays numpy looped over the four corners of each:
+        # the dense target's fine lookups 23 -> 14 ms a render)
+        rec = np.take(F["recT"], row[S], axis=1)
         txs, tys = tx[S], ty[S]
         # bilinear weights of the corners that have tables
-        w = rec[:, _REC["mask"]].copy()
+        mask = rec[_REC["mask"]]
         ux, uy = one - txs, one - tys
-        w[:, 0] *= ux * uy
-        w[:, 1] *= ux * tys
-        w[:, 2] *= txs * uy
-        w[:, 3] *= txs * tys
+        w = np.empty_like(mask)
+        np.multiply(mask[0], ux * uy, out=w[0])
+        np.multiply(mask[1], ux * tys, out=w[1])
+        np.multiply(mask[2], txs * uy, out=w[2])
+        np.multiply(mask[3], txs * tys, out=w[3])
         # Every lookup takes one of three values (computed for all: subsets of these rows cost
         # more than the arithmetic they would save).  Before the entry the columns hold at most
         # what they hold at it (the trilinear value mixes in the node behind the boundary);
@@ -276,35 +286,33 @@ class _Grid:
         # interpolated entry and on the deepest table end decide first, the interpolated
         # entry where they do not
         fks = fk[S]
-        before = fks < rec[:, _REC["lo"]]
-        beyond = fks > rec[:, _REC["hi"]]
+        before = fks < rec[_REC["lo"]]
+        beyond = fks > rec[_REC["hi"]]
         undecided = ~(before | beyond)
-        # (n, 4 fields, 4 corners): e, eii, ejj, dk
-        P = rec[:, _REC["packed"]].reshape(-1, 4, 4)
-        e = P[:, 0]
+        # (4 fields, 4 corners, n): e, eii, ejj, dk
+        P = rec[_REC["packed"]].reshape(4, 4, -1)
+        e = P[0]
+        m = mask > 0
         if spread is not None and self.entry_exact_cells is not None:
             # the entry surface interpolated between columns whose entries lie far apart (a
             # surface the light grazes) can be wrong by more than a cell near it: such lookups
             # are flagged as untrusted (spread 1), for the exact shadow rays
-            has = rec[:, _REC["mask"]] > 0
-            e_hi = np.where(has, e, -np.inf).max(axis=1)
-            e_lo = np.where(has, e, np.inf).min(axis=1)
+            e_hi = np.where(m, e, -np.inf).max(axis=0)
+            e_lo = np.where(m, e, np.inf).min(axis=0)
             far = ((e_hi - e_lo) > self.entry_exact_cells) & undecided
             if np.any(far):
                 spread[S[far]] = 1.0
-        wsum = np.maximum((w[:, 0] + w[:, 1]) + (w[:, 2] + w[:, 3]), f32(1e-30))
+        wsum = np.maximum((w[0] + w[1]) + (w[2] + w[3]), f32(1e-30))
         cx = f32(0.5) * txs * (one - txs)
         cy = f32(0.5) * tys * (one - tys)
-        ebar = (np.einsum("nc,nc->n", w, e) - cx * np.einsum("nc,nc->n", w, P[:, 1])
-                - cy * np.einsum("nc,nc->n", w, P[:, 2])) / wsum
+        ebar = (_corner_sum(w, e) - cx * _corner_sum(w, P[1]) - cy * _corner_sum(w, P[2])) / wsum
         d = fks - ebar
-        dk = P[:, 3]
+        dk = P[3]
         before |= undecided & (d < 0)
-        beyond |= undecided & (d > M * rec[:, _REC["dkmax"]])
+        beyond |= undecided & (d > M * rec[_REC["dkmax"]])
         use = ~(before | beyond)
-        m = rec[:, _REC["mask"]] > 0
-        j = np.ascontiguousarray(rec[:, _REC["tab"]]).view(np.int32)   # (n, 4) table rows
-        x = d[:, None] / dk
+        j = np.ascontiguousarray(rec[_REC["tab"]]).view(np.int32)   # (4, n) table rows
+        x = d / dk
         xm = np.clip(x, f32(0.0), f32(M - 1e-3))
         k = xm.astype(np.int32)
         base = j * (M + 1) + k
@@ -312,27 +320,25 @@ class _Grid:
         tau = t0 + (xm - k) * (np.take(tab, base + 1) - t0)
         # a corner whose table ends before this depth: the coarse column at the same depth below
         # its entry, shifted to meet the table's end
-        r, c = np.nonzero(m & (x > M) & use[:, None])
+        c, r = np.nonzero(m & (x > M) & use)
         if len(r):
             col = cell[S[r]] + np.array([0, 1, nv, nv + 1])[c]
-            tau[r, c] = self._coarse(col, (e[r, c] + d[r]).astype(np.float64)) + \
-                F["offset"][j[r, c]]
+            tau[c, r] = self._coarse(col, (e[c, r] + d[r]).astype(np.float64)) + \
+                F["offset"][j[c, r]]
         o_s = out[S]
-        val = np.minimum(np.einsum("nc,nc->n", w, tau), TAU_CAP)
+        val = np.minimum(_corner_sum(w, tau), TAU_CAP)
         if before.any():
-            val = np.where(before, np.minimum(o_s, np.einsum("nc,nc->n", w, rec[:, _REC["pre"]])),
-                           val)
+            val = np.where(before, np.minimum(o_s, _corner_sum(w, rec[_REC["pre"]])), val)
         if beyond.any():
-            val = np.where(beyond, o_s + np.einsum("nc,nc->n", w, rec[:, _REC["offset"]]), val)
+            val = np.where(beyond, o_s + _corner_sum(w, rec[_REC["offset"]]), val)
         out[S] = val
         if spread is not None:
             # the columns read at the same depth below their own entries (a corner without
             # medium: optical depth 0), their transmittances' spread from the least and the
-            # greatest optical depth (exp is monotone: two exponentials a lookup, not four)
-            # (column by column: reductions over 4 are slow); those flagged untrusted above
-            # stay so, and lookups before the entry or beyond the tables keep the trilinear
-            # columns' spread
-            c0, c1, c2, c3 = np.where(m, tau, f32(0.0)).T
+            # greatest optical depth (exp is monotone: two exponentials a lookup, not four);
+            # those flagged untrusted above stay so, and lookups before the entry or beyond the
+            # tables keep the trilinear columns' spread
+            c0, c1, c2, c3 = np.where(m, tau, f32(0.0))
             lo = np.minimum(np.minimum(c0, c1), np.minimum(c2, c3))
             hi = np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
             sp = spread[S]
@@ -562,7 +568,7 @@ class _Grid:
         # each field's four corners side by side: e, eii, ejj, dk
         rec[:, _REC["packed"]] = np.swapaxes(packed, 1, 2).reshape(len(qi), 16)
         self.fine = {"table": table.astype(np.float32).reshape(-1), "offset": offset,
-                     "qrow": qrow, "rec": rec}
+                     "qrow": qrow, "rec": rec, "recT": np.ascontiguousarray(rec.T)}
         self.fine_evaluated = cnt
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,
