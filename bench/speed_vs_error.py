@@ -542,8 +542,8 @@ def write_report(data, a, cfg, suffix):
              f"Python {platform.python_version()}, numpy {numpy.__version__}.  ")
     if data.get("machine_speed"):
         b, e = data["machine_speed"]
-        L.append(f"Machine speed (`bench/machine_speed.py`'s loop, one process; 1.43 s on a good hour "
-                 f"here): {b:.2f} s before the run, {e:.2f} s after.  ")
+        L.append(f"Machine speed (`bench/machine_speed.py`'s loop, one process; 1.0-1.2 s in a fast "
+                 f"hour here, 1.4-1.9 s in a slow one): {b:.2f} s before the run, {e:.2f} s after.  ")
     rev, dirty = data.get("rev") or _revision()
     L.append(f"Renderer: commit {rev}{' + uncommitted changes in addon/ or examples/' if dirty else ''}.\n"
              if rev else "")
