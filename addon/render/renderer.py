@@ -60,6 +60,10 @@ FINE_EXACT_TOL_TEXTURED = 2e-3
 #: render tolerance (weighted as LightRig's exact_spread; it never loosens that).  30 left the
 #: side-lit sphere of sigma 20 at tolerance 3e-4 at 2.19x it, 10 at 0.91x (3: 0.83x)
 FINE_EXACT_SPREAD = 10.0
+#: ... this x where a medium is dense at the grid's scale (its shadows' edges sharper than a
+#: cell: the interpolation errs by up to about half the spread there, in a thin medium by a
+#: small part of it)
+FINE_EXACT_SPREAD_DENSE = 3.0
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
@@ -548,10 +552,12 @@ class _Renderer:
         # side-lit sphere of sigma 4 3.35x its tolerance of 3e-4 on the grid alone, 0.48x so
         textured = any(o.texture is not None for o in self.volumes)
         fine = self.st.tol < (FINE_EXACT_TOL_TEXTURED if textured else FINE_EXACT_TOL)
+        dense = bool(self.volumes) and \
+            max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
         if fine:
-            self.rig.exact_spread = min(self.rig.exact_spread, FINE_EXACT_SPREAD * self.st.tol)
-        if self.volumes and (max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
-                             or self.hard_edged or fine):
+            self.rig.exact_spread = min(self.rig.exact_spread, self.st.tol * (
+                FINE_EXACT_SPREAD_DENSE if dense else FINE_EXACT_SPREAD))
+        if self.volumes and (dense or self.hard_edged or fine):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light, a textured one on average): its terminator and its
             # self-shadows' edges are sharper than the grid resolves, so the lookups the
