@@ -544,7 +544,7 @@ def test_a_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol):
     the grid's scale, 3x (FINE_EXACT_SPREAD_DENSE: its shadows' edges are sharper than a cell):
     sigma 20 0.83x; sigma 200 at 1e-3 1.13x with 10x, 0.87x so (at 3e-4 2.61x -> 1.18x: not
     yet within).  Truth: the brute force of _side_lit_sphere_truth (at steps h and h / 2 it
-    agrees to 2e-6 / 9e-6 here)."""
+    agrees to 2e-6 / 9e-6 at sigma 4 and 20; steps of h / 2 agree to 1e-4 at sigma 200)."""
     assert _side_lit_error(sigma, tol, "sun") <= tol
 
 

@@ -51,7 +51,8 @@ _FINE_SCAN = 12             # scan points over the 3 cells searched for the entr
 _FINE_BISECT = 20           # bisection steps on the entry (3 cells / 12 / 2^20)
 _FINE_ENTRY_TAU = 1e-4      # optical depth an entry's bisected bracket may hide at most
 _FINE_SPREAD = 6.0          # entries of the 4 columns further apart than this (cells): not one surface
-#: fields of an entry-table cell's record (_Grid.fine["rec"], float32): the bounds of its
+#: fields of an entry-table cell's record (rows of _Grid.fine["recT"], float32: field by field,
+#: one column a cell): the bounds of its
 #: interpolated entry and deepest table end (lo, hi), its corners' deepest table step (dkmax),
 #: per corner whether it has a table (mask), its optical depth at the entry (pre), the
 #: correction beyond the tables (offset), its table row (tab, int32 bits), and its entry,
@@ -555,8 +556,9 @@ class _Grid:
         with np.errstate(invalid="ignore"):
             lo_e = np.nanmin(ec, axis=1) - curv
             hi_e = np.nanmax(ec, axis=1) + curv
-        # per handled cell one float32 record (a lookup gathers one row, not ten arrays' rows):
-        # _REC's fields, the table rows' int32 bits in their float32 slots
+        # per handled cell one float32 record (a lookup gathers one column of its transposed
+        # copy, not ten arrays' rows): _REC's fields, the table rows' int32 bits in their
+        # float32 slots
         rec = np.zeros((len(qi), _REC_WIDTH), dtype=np.float32)
         rec[:, _REC["lo"]] = (lo_e - 1e-3).astype(np.float32)
         rec[:, _REC["dkmax"]] = qdkmax.astype(np.float32)
@@ -568,7 +570,7 @@ class _Grid:
         # each field's four corners side by side: e, eii, ejj, dk
         rec[:, _REC["packed"]] = np.swapaxes(packed, 1, 2).reshape(len(qi), 16)
         self.fine = {"table": table.astype(np.float32).reshape(-1), "offset": offset,
-                     "qrow": qrow, "rec": rec, "recT": np.ascontiguousarray(rec.T)}
+                     "qrow": qrow, "recT": np.ascontiguousarray(rec.T)}
         self.fine_evaluated = cnt
 
     def _accumulate(self, density, opaque, col_o, col_d, t0, ht, box, cancel, substeps=2,

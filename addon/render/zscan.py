@@ -540,7 +540,6 @@ class RayCoefficients:
             # numpy loop over the C pieces of each row; with the vertices found by a clip
             # instead of gathered, the dense target's bounds 16 -> 10 ms a render)
             ue = np.ascontiguousarray(edges[sl].T)                      # (C + 1, m)
-            e0, e1 = ue[:-1], ue[1:]
             bc = np.take(self.base, rr, axis=0).T
             acc = self._piece_extreme(bc[0], bc[1], bc[2], ue, np.minimum)
             if w:
