@@ -533,7 +533,7 @@ def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     assert _side_lit_error(sigma, tol, "sun") <= tol
 
 
-@pytest.mark.parametrize("sigma,tol", [(4.0, 3e-4), (20.0, 3e-4), (200.0, 1e-3)])
+@pytest.mark.parametrize("sigma,tol", [(4.0, 3e-4), (20.0, 3e-4), (200.0, 1e-3), (200.0, 3e-4)])
 def test_a_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol):
     """Below render tolerance 1e-3 the light grids refine no further (light tolerance 0.01, 6e6
     nodes), so at finer tolerances their interpolation is the error's floor: the side-lit
@@ -541,9 +541,9 @@ def test_a_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol):
     3e-4 on the grid alone.  There, lookups whose columns' transmittances spread by more than
     10x the tolerance take exact shadow rays (renderer.FINE_EXACT_TOL, FINE_EXACT_SPREAD):
     0.75x; the dense sphere of sigma 20 2.19x with 30x, 0.91x with 10x.  In a medium dense at
-    the grid's scale, 3x (FINE_EXACT_SPREAD_DENSE: its shadows' edges are sharper than a cell):
-    sigma 20 0.83x; sigma 200 at 1e-3 1.13x with 10x, 0.87x so (at 3e-4 2.61x -> 1.18x: not
-    yet within).  Truth: the brute force of _side_lit_sphere_truth (at steps h and h / 2 it
+    the grid's scale, 1x (FINE_EXACT_SPREAD_DENSE: its shadows' edges are sharper than a cell):
+    sigma 20 0.82x; sigma 200 at 1e-3 1.13x with 10x, 0.87x with 3x, 0.47x so; at 3e-4 2.61x /
+    1.18x / 0.81x.  Truth: the brute force of _side_lit_sphere_truth (at steps h and h / 2 it
     agrees to 2e-6 / 9e-6 at sigma 4 and 20; steps of h / 2 agree to 1e-4 at sigma 200)."""
     assert _side_lit_error(sigma, tol, "sun") <= tol
 

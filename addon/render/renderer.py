@@ -62,8 +62,9 @@ FINE_EXACT_TOL_TEXTURED = 2e-3
 FINE_EXACT_SPREAD = 10.0
 #: ... this x where a medium is dense at the grid's scale (its shadows' edges sharper than a
 #: cell: the interpolation errs by up to about half the spread there, in a thin medium by a
-#: small part of it)
-FINE_EXACT_SPREAD_DENSE = 3.0
+#: small part of it; 3 left the side-lit sphere of sigma 200 at 1.18x its tolerance of 3e-4,
+#: 1 at 0.81x, the storm cloud 0.36x / 0.24x in about the same time)
+FINE_EXACT_SPREAD_DENSE = 1.0
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
