@@ -546,9 +546,9 @@ class RayCoefficients:
                 A, B, C, amp = (np.ascontiguousarray(np.take(x, rr, axis=0).T)
                                 for x in self._narrow(False, w))
                 s = np.where(amp < 0, 1.0, -1.0)
+                sA, sB, sC = s * A, s * B, s * C
                 for k in range(w):
-                    g = self._piece_extreme(s[k] * A[k], s[k] * B[k], s[k] * C[k], ue,
-                                            np.maximum)
+                    g = self._piece_extreme(sA[k], sB[k], sC[k], ue, np.maximum)
                     g *= s[k]                                   # back to q: its max or min
                     np.maximum(g, 0.0, out=g)
                     g *= g * g
