@@ -539,11 +539,10 @@ def test_a_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol):
     nodes), so at finer tolerances their interpolation is the error's floor: the side-lit
     sphere of sigma 4 (not dense: no exact shadow rays of its own) erred 1.86x its tolerance of
     3e-4 on the grid alone.  There, lookups whose columns' transmittances spread by more than
-    10x the tolerance take exact shadow rays (renderer.FINE_EXACT_TOL, FINE_EXACT_SPREAD):
-    0.75x; the dense sphere of sigma 20 2.19x with 30x, 0.91x with 10x.  In a medium dense at
-    the grid's scale, 1x (FINE_EXACT_SPREAD_DENSE: its shadows' edges are sharper than a cell):
-    sigma 20 0.82x; sigma 200 at 1e-3 1.13x with 10x, 0.87x with 3x, 0.47x so; at 3e-4 2.61x /
-    1.18x / 0.81x.  Truth: the brute force of _side_lit_sphere_truth (at steps h and h / 2 it
+    the tolerance take exact shadow rays (renderer.FINE_EXACT_TOL, FINE_EXACT_SPREAD; 10x in a
+    thin textured medium): with 10x 0.75x; the dense sphere of sigma 20 2.19x with 30x, 0.91x
+    with 10x, 0.82x with 1x; sigma 200 at 1e-3 1.13x with 10x, 0.87x with 3x, 0.47x with 1x; at
+    3e-4 2.61x / 1.18x / 0.81x.  Truth: the brute force of _side_lit_sphere_truth (at steps h and h / 2 it
     agrees to 2e-6 / 9e-6 at sigma 4 and 20; steps of h / 2 agree to 1e-4 at sigma 200)."""
     assert _side_lit_error(sigma, tol, "sun") <= tol
 
@@ -594,6 +593,83 @@ def test_a_textured_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol)
     _side_lit_sphere_truth_alpha with the texture (steps of 0.002; 0.001 changes the errors by
     < 1 % of the tolerance)."""
     assert _side_lit_error(sigma, tol, "sun", textured=True) <= tol
+
+
+_BUMPY = dict(sun=(0.8, 0.35, -0.5), E=3.0, amb=0.2, albedo=0.9)
+
+
+def _bumpy_cloud(tol, n=60):
+    """A small core (0.5 x 0.4 x 0.3) and n bulges of radius 0.18-0.3 (amplitude -2) through
+    2 x 1.6 x 1.2, those near the core bending its surface (sigma 4, soft edge 0.25), lit from
+    the side by a sun and a sky, 32 x 32 pixels."""
+    rng = np.random.default_rng(11)
+    c = rng.uniform(-1, 1, (4 * n, 3))
+    c = c[np.sum(c * c, axis=1) <= 1.0][:n] * np.array([1.0, 0.8, 0.6])
+    r = rng.uniform(0.18, 0.3, n)
+    cam = {"type": "perspective", "fov_y_deg": 36.0, "width": 32, "height": 32,
+           "matrix_world": look_at((0.6, -4.0, 0.8), (0, 0, 0)), "near": 0.1, "far": 100.0}
+    obj = {"primitive": {"type": "ellipsoid", "radii": [0.5, 0.4, 0.3]},
+           "perturbations": [{"center": c[i].tolist(), "radii": [float(r[i])] * 3,
+                              "amplitude": -2.0} for i in range(n)],
+           "material": {"type": "volume", "density": 4.0, "edge": 0.25,
+                        "albedo": [_BUMPY["albedo"]] * 3, "phase_g": 0.0}}
+    sun = np.array(_BUMPY["sun"]) / np.linalg.norm(_BUMPY["sun"])
+    lights = [{"type": "sun", "direction": sun.tolist(), "irradiance": _BUMPY["E"]},
+              {"type": "ambient", "color": [_BUMPY["amb"]] * 3}]
+    return validate(make(cam, [obj], lights,
+                         render={"tolerance": tol, "transmittance_epsilon": 1e-4}))
+
+
+@functools.lru_cache(maxsize=None)
+def _bumpy_cloud_truth():
+    """Radiance per pixel of _bumpy_cloud: midpoint steps h along each camera ray through the
+    object's box, the density from the test's own F (reference.sigma_world), each sample's sun
+    by the optical depth of its shadow ray in 64 steps (zscan.line_optical_depth, itself held to
+    brute force by tests/test_zscan.py; 2.7e-6 rms in transmittance on a cloud of 1000 such
+    bulges), Richardson-extrapolated from h = 0.002 and 0.001 (those two differ by 9e-5 of the
+    mean, the extrapolation from them by 3e-5 from h = 0.001)."""
+    from reference import sigma_world
+    from fclouds import zscan
+    from fclouds.objects import compile_scene
+    from fclouds.quadrics import box_span
+    scene = _bumpy_cloud(1e-3)
+    obj = compile_scene(scene).objects[0]
+    sun = np.array(_BUMPY["sun"]) / np.linalg.norm(_BUMPY["sun"])
+    o, d, _ = pixel_rays(scene["camera"])
+    t0, t1 = box_span(o, d, *obj.world_box())
+
+    def radiance(h):
+        rad, tau = np.zeros(len(o)), np.zeros(len(o))
+        for k in range(int(np.ceil(np.max(np.where(t1 > t0, t1 - t0, 0.0)) / h))):
+            t = t0 + (k + 0.5) * h
+            live = np.nonzero((t < t1) & (tau < 12.0))[0]
+            p = o[live] + t[live, None] * d[live]
+            sg = sigma_world(scene, p)
+            live, p, sg = live[sg > 0], p[sg > 0], sg[sg > 0]
+            ts = zscan.line_optical_depth(obj, p, np.broadcast_to(-sun, p.shape).copy(),
+                                          np.full(len(p), np.inf), steps=64)
+            S = _BUMPY["amb"] + _BUMPY["E"] / (4.0 * math.pi) * np.exp(-ts)
+            rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * _BUMPY["albedo"] * S
+            tau[live] += sg * h
+        return rad
+    return (4.0 * radiance(0.001) - radiance(0.002)) / 3.0
+
+
+@pytest.mark.parametrize("tol", [1e-3, 3e-4, 1e-4])
+def test_a_cloud_of_small_bulges_at_a_fine_tolerance_is_within_it(tol):
+    """Where the light enters the cloud its lookups read the entry tables, which interpolate
+    the entry surface between their columns (second differences included): over a surface that
+    bends within a cell, 60 bulges of radius 0.18-0.3, that interpolation is off by more than
+    the columns' spread shows.  The image (RGB, RMSE over the mean, against _bumpy_cloud_truth)
+    erred 2.34x / 7.3x / 22x its tolerances of 1e-3 / 3e-4 / 1e-4, stuck at 2.2e-3: those
+    lookups' spread said 0, so no tolerance sent them along their shadow rays.  Their spread
+    now includes what the entry's curvature correction moves tau by (lighting._Grid.
+    _fine_lookup): 0.78x / 0.77x / 0.84x."""
+    res = render_scene(_bumpy_cloud(tol))
+    truth = _bumpy_cloud_truth()
+    assert truth.max() > 0.2 and (truth > 0).sum() > 150
+    err = np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
+    assert err <= tol
 
 
 def test_hard_edged_side_lit_sphere_within_the_tolerance():

@@ -115,6 +115,47 @@ def test_line_optical_depth_is_the_brute_force_integral():
         assert np.all(np.abs(got - want) <= slack + 1e-3 * want)
 
 
+def test_line_optical_depth_at_a_tolerance_resolves_many_bulges():
+    """Given the render tolerance, a chord's steps are doubled until they converge (from as
+    many as its live perturbations need, zscan.line_steps): the transmittance must be within a
+    tenth of the tolerance (rms) through a cloud of 300 bulges of radius 0.2-0.35 (~7 live on a
+    chord toward the sun, each steeper than the benchmark's 1000: 1.1e-3 of error each in 8
+    steps against 8.4e-5 there), from points inside it, against the same integral in 1024
+    steps.  In the fixed 8 steps it erred 7.7e-3 rms; with the steps from the live
+    perturbations alone 3.2e-4 at tolerance 1e-3; so, 8.6e-5 / 2.8e-5 / 4.3e-6 at 1e-3 / 3e-4 /
+    1e-4."""
+    from fclouds import scene as sc
+    from fclouds.objects import compile_scene
+    from reference import untextured_cumulus
+    rng = np.random.default_rng(3)
+    c = rng.uniform(-1, 1, (2000, 3))
+    c = c[np.sum(c * c, axis=1) <= 1.0][:300] * np.array([2.0, 1.5, 1.0])
+    qc = np.sum((c / np.array([0.8, 0.6, 0.4])) ** 2, axis=1) - 1.0
+    perts = [{"center": c[i].tolist(), "radii": [float(r)] * 3,
+              "amplitude": -float(max(qc[i], 0.0) + 1.5)}
+             for i, r in enumerate(rng.uniform(0.2, 0.35, len(c)))]
+    obj = compile_scene(sc.validate({
+        "format": "functional-clouds", "version": 1, "camera": untextured_cumulus()["camera"],
+        "objects": [{"primitive": {"type": "ellipsoid", "radii": [0.8, 0.6, 0.4]},
+                     "perturbations": perts,
+                     "material": {"type": "volume", "density": 4.0, "edge": 0.25}}]})).objects[0]
+    lo, hi = obj.world_box()
+    p = lo + (hi - lo) * rng.random((40000, 3))
+    p = p[obj.sigma(obj.to_object(p)) > 0][:3000]
+    d = np.broadcast_to(np.array([0.55, -0.45, 0.70]) / np.linalg.norm([0.55, -0.45, 0.70]),
+                        p.shape).copy()
+    inf = np.full(len(p), np.inf)
+    want = np.exp(-zscan.line_optical_depth(obj, p, d, inf, steps=1024))
+    assert len(p) == 3000 and 0.05 < want.mean() < 0.5
+
+    def rms(**kw):
+        return float(np.sqrt(np.mean((np.exp(-zscan.line_optical_depth(obj, p, d, inf, **kw))
+                                      - want) ** 2)))
+    assert rms(steps=8) > 5e-3
+    for tol in (1e-3, 3e-4, 1e-4):
+        assert rms(tol=tol) <= 0.1 * tol
+
+
 def test_step_optical_depths_are_the_brute_force_integral():
     """The steps of textured media's shadow rays (zscan.step_optical_depths: the soft factor's
     mean from F at each step's ends and midpoint, the texture's mean by Simpson's rule weighted

@@ -306,7 +306,8 @@ class _Grid:
         wsum = np.maximum((w[0] + w[1]) + (w[2] + w[3]), f32(1e-30))
         cx = f32(0.5) * txs * (one - txs)
         cy = f32(0.5) * tys * (one - tys)
-        ebar = (_corner_sum(w, e) - cx * _corner_sum(w, P[1]) - cy * _corner_sum(w, P[2])) / wsum
+        curv = (cx * _corner_sum(w, P[1]) + cy * _corner_sum(w, P[2])) / wsum
+        ebar = _corner_sum(w, e) / wsum - curv
         d = fks - ebar
         dk = P[3]
         before |= undecided & (d < 0)
@@ -318,7 +319,8 @@ class _Grid:
         k = xm.astype(np.int32)
         base = j * (M + 1) + k
         t0 = np.take(tab, base)
-        tau = t0 + (xm - k) * (np.take(tab, base + 1) - t0)
+        slope = np.take(tab, base + 1) - t0
+        tau = t0 + (xm - k) * slope
         # a corner whose table ends before this depth: the coarse column at the same depth below
         # its entry, shifted to meet the table's end
         c, r = np.nonzero(m & (x > M) & use)
@@ -342,8 +344,19 @@ class _Grid:
             c0, c1, c2, c3 = np.where(m, tau, f32(0.0))
             lo = np.minimum(np.minimum(c0, c1), np.minimum(c2, c3))
             hi = np.maximum(np.maximum(c0, c1), np.maximum(c2, c3))
+            # and at least what the entry's curvature between the columns moves the optical
+            # depth by (the entry surface's second differences, ebar's correction, times the
+            # tables' slope there): where the surface bends within a cell (a cloud of many small
+            # bulges) the interpolated entry is that far off the true one, though the columns
+            # read below their own entries agree.  The cloud of 1000 bulges' lit layer read
+            # tau 0.002-0.005 too deep there with a spread of 0, so no tolerance sent those
+            # lookups along their shadow rays: its 1e-5 reference was 2.4e-4 off the one made
+            # with this (a crop of it 4.4e-4 off brute force, 3e-5 now); 1-2 % more exact rays
+            # on the dense target and the storm
+            dtau = np.abs(_corner_sum(w, slope * (curv / dk)))
+            spr_t = np.maximum(np.exp(-lo) - np.exp(-hi), np.exp(-val) * -np.expm1(-dtau))
             sp = spread[S]
-            spread[S] = np.where(use & (sp < 1.0), np.exp(-lo) - np.exp(-hi), sp)
+            spread[S] = np.where(use & (sp < 1.0), spr_t, sp)
 
     def _build_fine(self, dens, col_o, col_d, t0, ht, cancel, fine_dtau, threads=1, share=None,
                     lines=None):

@@ -9,6 +9,8 @@ support).  Its extinction is sigma(X) = sigma0 * s(F(X)) * tau(X), s = 1 inside 
 w = 0 and clamp(-F/w, 0, 1) otherwise, tau = 1, t(X) or 1 - t(X) for the texture value t.
 """
 
+import math
+
 import numpy as np
 
 from . import quadrics as qd
@@ -218,6 +220,15 @@ class CompiledObject:
         if not hasattr(self, "_sboxes"):
             self._sboxes = quadric_boxes(-self.pcoef)
         return self._sboxes
+
+    def perturbation_size(self):
+        """The typical size of the perturbations: the median over those with a bounded support
+        of its box's smallest half-width (object space); inf without any."""
+        if self.npert == 0:
+            return math.inf
+        slo, shi, bounded = self._support_boxes()
+        w = 0.5 * (shi - slo)[bounded & np.all(shi >= slo, axis=1)]
+        return float(np.median(w.min(axis=1))) if len(w) else math.inf
 
     def _brick_lists(self):
         """For a grid of bricks over the object's box, the perturbations whose support meets

@@ -57,14 +57,20 @@ FINE_EXACT_TOL = 4e-3
 #: all-exact reference at tolerances 3e-4 and 1e-4 (see _build_rig)
 FINE_EXACT_TOL_TEXTURED = 2e-3
 #: ... and a lookup takes one where its columns' transmittances spread by more than this x the
-#: render tolerance (weighted as LightRig's exact_spread; it never loosens that).  30 left the
-#: side-lit sphere of sigma 20 at tolerance 3e-4 at 2.19x it, 10 at 0.91x (3: 0.83x)
-FINE_EXACT_SPREAD = 10.0
-#: ... this x where a medium is dense at the grid's scale (its shadows' edges sharper than a
-#: cell: the interpolation errs by up to about half the spread there, in a thin medium by a
-#: small part of it; 3 left the side-lit sphere of sigma 200 at 1.18x its tolerance of 3e-4,
-#: 1 at 0.81x, the storm cloud 0.36x / 0.24x in about the same time)
-FINE_EXACT_SPREAD_DENSE = 1.0
+#: render tolerance (weighted as LightRig's exact_spread; it never loosens that): the spread is
+#: about as much as the interpolation can err by.  The side-lit sphere of sigma 20 at tolerance
+#: 3e-4: 2.19x it with 30, 0.91x with 10, 0.83x with 3; of sigma 200 (dense: its shadows' edges
+#: are sharper than a cell) 2.61x / 1.18x / 0.81x with 10 / 3 / 1 (at 1e-3 1.13x / 0.87x /
+#: 0.47x), the storm cloud 0.36x / 0.24x with 3 / 1; the cloud of 1000 bulges, whose many
+#: shadows' edges the grid's cells blur, 0.95x / 1.10x with 3 at 3e-4 / 1e-4, 0.67x / 0.60x
+#: with 1 (6.0 -> 7.7 s, 14.7 -> 18.7 s), the target cloud 0.12x / 0.11x either way (0.6 -> 0.9
+#: s, 1.5 -> 1.9 s with 1 instead of 10)
+FINE_EXACT_SPREAD = 1.0
+#: ... this x in a textured medium not dense at the grid's scale: its shadow rays are marched, at
+#: several times the cost of the line integrals (the camera inside the demo cloud 17.9 -> 26.6
+#: s at tolerance 1e-3 with 3 instead, for 0.16 -> 0.12x its tolerance)
+FINE_EXACT_SPREAD_TEXTURED = 10.0
+PERT_STEP_DIV = 12.0            # camera steps: at most this fraction of the perturbations' size
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
@@ -174,6 +180,11 @@ class _Settings:
                        * _texture_smoothness(obj.texture))
         if obj.edge > 0 or self.lit:
             feat = min(feat, extent / 64.0)
+        # and a PERT_STEP_DIV-th of its perturbations' typical size: the light varies across
+        # each bulge's shadow (the cloud of 1000 bulges, radii 0.23-0.54: steps 0.77x its 64th,
+        # at tolerance 3e-4 / 1e-4 0.96x / 0.94x -> 0.67x / 0.60x; its time at 0.01 +15 %; the
+        # benchmark's other clouds' bulges are large enough to leave their steps as they were)
+        feat = min(feat, obj.perturbation_size() * float(scale.min()) / PERT_STEP_DIV)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
@@ -557,7 +568,7 @@ class _Renderer:
             max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, self.st.tol * (
-                FINE_EXACT_SPREAD_DENSE if dense else FINE_EXACT_SPREAD))
+                FINE_EXACT_SPREAD_TEXTURED if textured and not dense else FINE_EXACT_SPREAD))
         if self.volumes and (dense or self.hard_edged or fine):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light, a textured one on average): its terminator and its
@@ -574,6 +585,7 @@ class _Renderer:
             # alone, 0.80 % so).  Opaque objects (which the grids hold as media of no
             # transmittance) are traced exactly along the shadow rays too
             vols = self.volumes
+            tol_line = self.st.tol
             h_march = EXACT_MARCH_STEP * self.rig.h_along * min(
                 1.0, max(0.25, math.sqrt(self.st.tol / EXACT_MARCH_TOL)))
 
@@ -589,7 +601,8 @@ class _Renderer:
                         return sum(zscan.step_optical_depths(o, rc, i, edges) for o, rc in rcs)
                     return marched_optical_depth(steps_tau, points, dirs, dist, h_march,
                                                  self.rig.bounds, rest)
-                return sum(zscan.line_optical_depth(o, points, dirs, dist) for o in vols)
+                return sum(zscan.line_optical_depth(o, points, dirs, dist, tol=tol_line)
+                           for o in vols)
 
             def exact(points, dirs, dist, rest=None):
                 tau = through_volumes(points, dirs, dist, rest)

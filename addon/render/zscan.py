@@ -870,15 +870,64 @@ class LineSigma:
         return s
 
 
-def line_optical_depth(obj, origins, dirs, dist, steps=8):
+#: line_optical_depth's chords: steps at least, and at most when a tolerance doubles them
+LINE_STEPS = 8
+LINE_MAX_STEPS = 256
+#: ... and the transmittance error per live perturbation of a chord in LINE_STEPS steps that
+#: sizes their first steps (rms over points inside the benchmark's clouds toward the sun: the
+#: target's 12 bulges, ~2 live a chord, 4.5e-5 each; the cloud of 1000, ~32 live, 8.4e-5 each),
+#: falling as h^LINE_ERR_ORDER (2.7e-3, 3.0e-4, 3.0e-5, 2.7e-6 in 8, 16, 32, 64 steps there).
+#: Without it the doubling alone stopped where two coarse partitions agreed by chance (the
+#: cloud of 1000 at tolerance 1e-5: 1.6e-4 rms, a few chords 2 % off)
+LINE_ERR_PER_PERT = 1.5e-4
+LINE_ERR_ORDER = 3.4
+
+
+def line_steps(rc, rows, tol):
+    """First steps of line_optical_depth's chords rows (RayCoefficients rc) at tolerance tol:
+    LINE_STEPS, or the power of two times as many that brings LINE_ERR_PER_PERT x the chord's
+    live perturbations below a tenth of tol (at most LINE_MAX_STEPS)."""
+    ns = np.full(len(rows), LINE_STEPS, dtype=np.int64)
+    if not rc.K or len(rows) == 0:
+        return ns
+    nlive = np.count_nonzero(rc.amp[rows] != 0, axis=1)
+    g = (LINE_ERR_PER_PERT * np.maximum(nlive, 1) / (0.1 * tol)) ** (1.0 / LINE_ERR_ORDER)
+    more = g > 1.0
+    ns[more] = np.minimum(LINE_MAX_STEPS, LINE_STEPS * 2 ** np.ceil(np.log2(g[more])))
+    return ns
+
+
+def _chord_taus(obj, rc, rows, a, b, tm, n):
+    """Optical depths of chords [a, b] of rows in n equal steps and (n even) in n / 2, from F at
+    the 2n + 1 points that are both partitions' ends and midpoints (one evaluation)."""
+    # in float32 as step_mean takes it (F summed in float64 and rounded differs from F summed in
+    # float32 by a few units of its terms' 1e-7: far below the band's width)
+    x = np.arange(2 * n + 1) / (2 * n)
+    Fx = rc.value32(rows, a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None])
+    L = obj.sigma0 * (b - a) / n
+    fine = L * softedge.step_mean(Fx[:, 0:-1:2], Fx[:, 1::2], Fx[:, 2::2],
+                                  obj.edge).astype(np.float64).sum(axis=1)
+    if n % 2:
+        return fine, None
+    coarse = 2.0 * L * softedge.step_mean(Fx[:, 0:-1:4], Fx[:, 2::4], Fx[:, 4::4],
+                                          obj.edge).astype(np.float64).sum(axis=1)
+    return fine, coarse
+
+
+def line_optical_depth(obj, origins, dirs, dist, steps=LINE_STEPS, tol=None):
     """Optical depth of an untextured volume along segments origins + t dirs, t in [0, dist]
     (dirs unit vectors: t in world units; dist may be inf), without sampling error where F is a
     quadratic along the line: between where the medium can be along each line (its clip box and
     the chords of its base quadric and bulges, RayCoefficients), a soft edge's factor is
-    integrated over ``steps`` equal steps, each from F at its ends and midpoint
-    (softedge.step_mean: exact for the base quadric alone, kinks included); a hard edge's inside
-    stretches are found by refine's bracketed roots.  Shadow rays of dense media, where light
-    grids cannot resolve the terminator (LightRig.exact)."""
+    integrated over equal steps, each from F at its ends and midpoint (softedge.step_mean: exact
+    for the base quadric alone, kinks included): ``steps`` of them; with a tolerance tol, a
+    chord starts in as many as its live perturbations need (line_steps), doubled (up to
+    LINE_MAX_STEPS) until its transmittance in them and in half as many differ by at most tol / 2,
+    so that what is left (about a tenth of that difference where bulges make F other than a
+    quadric: it falls as h^3.4) is about a twentieth of tol.  A cloud of 1000 bulges (~32 live
+    on a chord) erred 2.7e-3 rms in 8 steps (its 1e-5 reference 9.2e-5 off one made with 64).
+    A hard edge's inside stretches are found by refine's bracketed roots.  Shadow rays of dense
+    media, where light grids cannot resolve the terminator (LightRig.exact)."""
     n = len(origins)
     out = np.zeros(n)
     if n == 0:
@@ -893,13 +942,21 @@ def line_optical_depth(obj, origins, dirs, dist, steps=8):
     a, b = a[rows], b[rows]
     tm = rc.tm[rows]
     if obj.edge > 0:
-        # the steps' ends and midpoints in one evaluation of F (even and odd columns), in
-        # float32 as step_mean takes it (F summed in float64 and rounded differs from F summed
-        # in float32 by a few units of its terms' 1e-7: far below the band's width)
-        x = np.arange(2 * steps + 1) / (2 * steps)
-        Fx = rc.value32(rows, a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None])
-        s = softedge.step_mean(Fx[:, 0:-1:2], Fx[:, 1::2], Fx[:, 2::2], obj.edge).astype(np.float64)
-        out[rows] = obj.sigma0 * (b - a) / steps * s.sum(axis=1)
+        if tol is None:
+            out[rows] = _chord_taus(obj, rc, rows, a, b, tm, steps)[0]
+            return out
+        ns = np.maximum(line_steps(rc, rows, tol), 2 * max(1, steps // 2))
+        while len(ns):
+            todo = []
+            for k in np.unique(ns):
+                g = np.nonzero(ns == k)[0]
+                fine, coarse = _chord_taus(obj, rc, rows[g], a[g], b[g], tm[g], int(k))
+                done = (np.abs(np.exp(-fine) - np.exp(-coarse)) <= 0.5 * tol) | \
+                    (k >= LINE_MAX_STEPS)
+                out[rows[g[done]]] = fine[done]
+                todo.append(g[~done])
+            keep = np.concatenate(todo)
+            rows, a, b, tm, ns = rows[keep], a[keep], b[keep], tm[keep], 2 * ns[keep]
     else:
         stats = {"interval_evals": 0, "samples": 0}
         for ip, u0, u1, _sh, _us in refine(rc, obj, rows, a - tm, b - tm, np.ones(n),
