@@ -141,7 +141,10 @@ def pick_crop(ref, size):
 def brute_check(name, sc, ref, cfg):
     size = cfg["crop"]
     crop = pick_crop(ref, size)
-    h = cfg["bf_step"] * (2 if name.startswith("blobs") else 1)
+    # (the cloud of 1000 bulges took twice the step until the runs of 7b2eb4e: its crop's brute
+    # force then moved by 0.27 % between h and 2h, too much to check its reference by; 1.3 s at
+    # 0.005, 1.1e-4 between h and 2h)
+    h = cfg["bf_step"]
     # dense media: at most an optical depth of 0.2 per step
     sig_max = max(o["material"]["density"] for o in sc["objects"] if o["material"]["type"] == "volume")
     h = min(h, 0.2 / sig_max)
