@@ -897,9 +897,9 @@ def line_steps(rc, rows, tol):
     return ns
 
 
-def _chord_taus(obj, rc, rows, a, b, tm, n):
-    """Optical depths of chords [a, b] of rows in n equal steps and (n even) in n / 2, from F at
-    the 2n + 1 points that are both partitions' ends and midpoints (one evaluation)."""
+def _chord_taus(obj, rc, rows, a, b, tm, n, pair=True):
+    """Optical depths of chords [a, b] of rows in n equal steps and (pair, n even) in n / 2, from
+    F at the 2n + 1 points that are both partitions' ends and midpoints (one evaluation)."""
     # in float32 as step_mean takes it (F summed in float64 and rounded differs from F summed in
     # float32 by a few units of its terms' 1e-7: far below the band's width)
     x = np.arange(2 * n + 1) / (2 * n)
@@ -907,7 +907,7 @@ def _chord_taus(obj, rc, rows, a, b, tm, n):
     L = obj.sigma0 * (b - a) / n
     fine = L * softedge.step_mean(Fx[:, 0:-1:2], Fx[:, 1::2], Fx[:, 2::2],
                                   obj.edge).astype(np.float64).sum(axis=1)
-    if n % 2:
+    if n % 2 or not pair:
         return fine, None
     coarse = 2.0 * L * softedge.step_mean(Fx[:, 0:-1:4], Fx[:, 2::4], Fx[:, 4::4],
                                           obj.edge).astype(np.float64).sum(axis=1)
@@ -943,7 +943,7 @@ def line_optical_depth(obj, origins, dirs, dist, steps=LINE_STEPS, tol=None):
     tm = rc.tm[rows]
     if obj.edge > 0:
         if tol is None:
-            out[rows] = _chord_taus(obj, rc, rows, a, b, tm, steps)[0]
+            out[rows] = _chord_taus(obj, rc, rows, a, b, tm, steps, pair=False)[0]
             return out
         ns = np.maximum(line_steps(rc, rows, tol), 2 * max(1, steps // 2))
         while len(ns):
