@@ -664,7 +664,7 @@ def test_a_cloud_of_small_bulges_at_a_fine_tolerance_is_within_it(tol):
     erred 2.34x / 7.3x / 22x its tolerances of 1e-3 / 3e-4 / 1e-4, stuck at 2.2e-3: those
     lookups' spread said 0, so no tolerance sent them along their shadow rays.  Their spread
     now includes what the entry's curvature correction moves tau by (lighting._Grid.
-    _fine_lookup): 0.78x / 0.77x / 0.84x."""
+    _fine_lookup): 0.78x / 0.76x / 0.84x."""
     res = render_scene(_bumpy_cloud(tol))
     truth = _bumpy_cloud_truth()
     assert truth.max() > 0.2 and (truth > 0).sum() > 150
