@@ -585,7 +585,6 @@ class _Renderer:
             # alone, 0.80 % so).  Opaque objects (which the grids hold as media of no
             # transmittance) are traced exactly along the shadow rays too
             vols = self.volumes
-            tol_line = self.st.tol
             h_march = EXACT_MARCH_STEP * self.rig.h_along * min(
                 1.0, max(0.25, math.sqrt(self.st.tol / EXACT_MARCH_TOL)))
 
@@ -601,7 +600,7 @@ class _Renderer:
                         return sum(zscan.step_optical_depths(o, rc, i, edges) for o, rc in rcs)
                     return marched_optical_depth(steps_tau, points, dirs, dist, h_march,
                                                  self.rig.bounds, rest)
-                return sum(zscan.line_optical_depth(o, points, dirs, dist, tol=tol_line)
+                return sum(zscan.line_optical_depth(o, points, dirs, dist, tol=self.st.tol)
                            for o in vols)
 
             def exact(points, dirs, dist, rest=None):

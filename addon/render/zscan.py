@@ -897,13 +897,16 @@ def line_steps(rc, rows, tol):
     return ns
 
 
-def _chord_taus(obj, rc, rows, a, b, tm, n, pair=True):
-    """Optical depths of chords [a, b] of rows in n equal steps and (pair, n even) in n / 2, from
-    F at the 2n + 1 points that are both partitions' ends and midpoints (one evaluation)."""
-    # in float32 as step_mean takes it (F summed in float64 and rounded differs from F summed in
-    # float32 by a few units of its terms' 1e-7: far below the band's width)
-    x = np.arange(2 * n + 1) / (2 * n)
-    Fx = rc.value32(rows, a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None])
+def _chord_F(rc, rows, a, b, tm, x):
+    """F (float32, as step_mean takes it) at fractions x of chords [a, b] of rows.  (F summed in
+    float64 and rounded differs from F summed in float32 by a few units of its terms' 1e-7: far
+    below the band's width.)"""
+    return rc.value32(rows, a[:, None] + (b - a)[:, None] * x[None, :] - tm[:, None])
+
+
+def _chord_taus(obj, Fx, a, b, n, pair=True):
+    """Optical depths of chords [a, b] in n equal steps and (pair, n even) in n / 2, from F at
+    the 2n + 1 points Fx that are both partitions' ends and midpoints."""
     L = obj.sigma0 * (b - a) / n
     fine = L * softedge.step_mean(Fx[:, 0:-1:2], Fx[:, 1::2], Fx[:, 2::2],
                                   obj.edge).astype(np.float64).sum(axis=1)
@@ -943,20 +946,27 @@ def line_optical_depth(obj, origins, dirs, dist, steps=LINE_STEPS, tol=None):
     tm = rc.tm[rows]
     if obj.edge > 0:
         if tol is None:
-            out[rows] = _chord_taus(obj, rc, rows, a, b, tm, steps, pair=False)[0]
+            Fx = _chord_F(rc, rows, a, b, tm, np.arange(2 * steps + 1) / (2 * steps))
+            out[rows] = _chord_taus(obj, Fx, a, b, steps, pair=False)[0]
             return out
         ns = np.maximum(line_steps(rc, rows, tol), 2 * max(1, steps // 2))
-        while len(ns):
-            todo = []
-            for k in np.unique(ns):
-                g = np.nonzero(ns == k)[0]
-                fine, coarse = _chord_taus(obj, rc, rows[g], a[g], b[g], tm[g], int(k))
+        for k in np.unique(ns):
+            g, k = np.nonzero(ns == k)[0], int(k)
+            Fx = _chord_F(rc, rows[g], a[g], b[g], tm[g], np.arange(2 * k + 1) / (2 * k))
+            while True:
+                fine, coarse = _chord_taus(obj, Fx, a[g], b[g], k)
                 done = (np.abs(np.exp(-fine) - np.exp(-coarse)) <= 0.5 * tol) | \
                     (k >= LINE_MAX_STEPS)
                 out[rows[g[done]]] = fine[done]
-                todo.append(g[~done])
-            keep = np.concatenate(todo)
-            rows, a, b, tm, ns = rows[keep], a[keep], b[keep], tm[keep], 2 * ns[keep]
+                if done.all():
+                    break
+                # twice the steps: F at the points it has and at the midpoints between them
+                g, Fx = g[~done], Fx[~done]
+                F2 = np.empty((len(g), 4 * k + 1), dtype=Fx.dtype)
+                F2[:, ::2] = Fx
+                F2[:, 1::2] = _chord_F(rc, rows[g], a[g], b[g], tm[g],
+                                       (np.arange(2 * k) + 0.5) / (2 * k))
+                Fx, k = F2, 2 * k
     else:
         stats = {"interval_evals": 0, "samples": 0}
         for ip, u0, u1, _sh, _us in refine(rc, obj, rows, a - tm, b - tm, np.ones(n),
