@@ -598,19 +598,24 @@ def test_a_textured_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol)
 _BUMPY = dict(sun=(0.8, 0.35, -0.5), E=3.0, amb=0.2, albedo=0.9)
 
 
-def _bumpy_cloud(tol, n=60):
-    """A small core (0.5 x 0.4 x 0.3) and n bulges of radius 0.18-0.3 (amplitude -2) through
-    2 x 1.6 x 1.2, those near the core bending its surface (sigma 4, soft edge 0.25), lit from
-    the side by a sun and a sky, 32 x 32 pixels."""
+def _bumpy_cloud(tol, n=60, radii=(0.18, 0.3), lift=None):
+    """A small core (0.5 x 0.4 x 0.3) and n bulges of radius radii[0]-radii[1] through
+    2 x 1.6 x 1.2 (sigma 4, soft edge 0.25), lit from the side by a sun and a sky, 32 x 32
+    pixels.  The bulges' amplitude: -2 (those near the core bend its surface, the others are
+    faint), or with lift -(q_c + lift), q_c the core's quadric at the bulge's centre where it is
+    outside the core (each bulge lifts F there to -lift: a puff of its own where it stands
+    apart, as in the benchmark's cloud of 1000 bulges)."""
     rng = np.random.default_rng(11)
     c = rng.uniform(-1, 1, (4 * n, 3))
     c = c[np.sum(c * c, axis=1) <= 1.0][:n] * np.array([1.0, 0.8, 0.6])
-    r = rng.uniform(0.18, 0.3, n)
+    r = rng.uniform(radii[0], radii[1], n)
+    amp = np.full(n, 2.0) if lift is None else \
+        np.maximum(np.sum((c / np.array([0.5, 0.4, 0.3])) ** 2, axis=1) - 1.0, 0.0) + lift
     cam = {"type": "perspective", "fov_y_deg": 36.0, "width": 32, "height": 32,
            "matrix_world": look_at((0.6, -4.0, 0.8), (0, 0, 0)), "near": 0.1, "far": 100.0}
     obj = {"primitive": {"type": "ellipsoid", "radii": [0.5, 0.4, 0.3]},
            "perturbations": [{"center": c[i].tolist(), "radii": [float(r[i])] * 3,
-                              "amplitude": -2.0} for i in range(n)],
+                              "amplitude": -float(amp[i])} for i in range(n)],
            "material": {"type": "volume", "density": 4.0, "edge": 0.25,
                         "albedo": [_BUMPY["albedo"]] * 3, "phase_g": 0.0}}
     sun = np.array(_BUMPY["sun"]) / np.linalg.norm(_BUMPY["sun"])
@@ -621,18 +626,19 @@ def _bumpy_cloud(tol, n=60):
 
 
 @functools.lru_cache(maxsize=None)
-def _bumpy_cloud_truth():
-    """Radiance per pixel of _bumpy_cloud: midpoint steps h along each camera ray through the
-    object's box, the density from the test's own F (reference.sigma_world), each sample's sun
-    by the optical depth of its shadow ray in 64 steps (zscan.line_optical_depth, itself held to
-    brute force by tests/test_zscan.py; 2.7e-6 rms in transmittance on a cloud of 1000 such
-    bulges), Richardson-extrapolated from h = 0.002 and 0.001 (those two differ by 9e-5 of the
-    mean, the extrapolation from them by 3e-5 from h = 0.001)."""
+def _bumpy_cloud_truth(**cloud):
+    """Radiance per pixel of _bumpy_cloud(**cloud): midpoint steps h along each camera ray
+    through the object's box, the density from the test's own F (reference.sigma_world), each
+    sample's sun by the optical depth of its shadow ray in 64 steps (zscan.line_optical_depth,
+    itself held to brute force by tests/test_zscan.py; 2.7e-6 rms in transmittance on a cloud of
+    1000 such bulges), Richardson-extrapolated from h = 0.002 and 0.001 (those two differ by
+    9e-5 of the mean, the extrapolation from them by 3e-5 from h = 0.001; for the puffs of
+    radius 0.25-0.4 by 1.0e-4 and 3.3e-5)."""
     from reference import sigma_world
     from fclouds import zscan
     from fclouds.objects import compile_scene
     from fclouds.quadrics import box_span
-    scene = _bumpy_cloud(1e-3)
+    scene = _bumpy_cloud(1e-3, **cloud)
     obj = compile_scene(scene).objects[0]
     sun = np.array(_BUMPY["sun"]) / np.linalg.norm(_BUMPY["sun"])
     o, d, _ = pixel_rays(scene["camera"])
@@ -670,6 +676,95 @@ def test_a_cloud_of_small_bulges_at_a_fine_tolerance_is_within_it(tol):
     assert truth.max() > 0.2 and (truth > 0).sum() > 150
     err = np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
     assert err <= tol
+
+
+_PUFFS = dict(radii=(0.25, 0.4), lift=1.5)
+
+
+@pytest.mark.parametrize("tol", [0.1, 0.03, 0.01, 3e-3, 1e-3, 3e-4])
+def test_a_cloud_of_separate_puffs_is_within_the_tolerance(tol):
+    """60 bulges of radius 0.25-0.4 each lifting F to -1.5 at its centre: where they stand apart
+    (about half of them, objects.puff_fraction) each is a puff of about a third of its radius,
+    its surface far sharper than a light-grid cell, and the puffs shadow one another.  The image
+    (RGB, RMSE over the mean, against _bumpy_cloud_truth) erred 1.40x / 1.40x / 1.99x / 1.47x /
+    1.45x / 1.03x its tolerances of 0.1 / 0.03 / 0.01 / 3e-3 / 1e-3 / 3e-4: the grid blurs the
+    puffs' shadows' edges across a cell (no exact shadow rays above renderer.FINE_EXACT_TOL for
+    a medium neither dense nor hard-edged), and the camera's steps were sized by the bulges'
+    supports.  Now a cloud of puffs takes exact shadow rays where the lookups' columns spread
+    (renderer.PUFF_EXACT_SPREAD) and steps sized by the puffs' radius (objects.
+    perturbation_size), and where a step holds a band sharper than itself its light is taken
+    within the medium's part (_Renderer._sharp_crossings): 0.36x / 0.52x / 0.47x / 0.37x /
+    0.47x / 0.72x."""
+    res = render_scene(_bumpy_cloud(tol, **_PUFFS))
+    truth = _bumpy_cloud_truth(**_PUFFS)
+    assert truth.max() > 0.2 and (truth > 0).sum() > 150
+    err = np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
+    assert err <= tol
+
+
+_LUMPS = dict(radii=(0.4, 0.6), lift=1.5)
+
+
+@pytest.mark.parametrize("tol", [3e-3, 1e-3])
+def test_a_cloud_of_sharp_lumps_at_a_fine_tolerance_is_within_it(tol):
+    """60 bulges of radius 0.4-0.6 lifting F to -1.5 at their centres merge into lumps (few of
+    them puffs of their own) whose surfaces are far sharper than a step: F falls by ~1.5 within
+    a tenth of the radius, the soft edge's band (0.25) is crossed in a fraction of a step.  The
+    step's light, taken at its midpoint, came from the air before the lump or deep inside it:
+    1.66x / 2.05x its tolerances of 3e-3 / 1e-3 (exact shadow rays on).  Now such a step's light
+    is taken within the medium's part, and at depths through it where the medium is entered
+    (_Renderer._sharp_crossings, _entry_light): 0.63x / 0.87x."""
+    res = render_scene(_bumpy_cloud(tol, **_LUMPS))
+    truth = _bumpy_cloud_truth(**_LUMPS)
+    assert truth.max() > 0.2 and (truth > 0).sum() > 150
+    err = np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
+    assert err <= tol
+
+
+@pytest.mark.xfail(strict=True, reason="known: the light grid blurs the shadows of sharp lumps "
+                   "(2.35x the tolerance at 0.01); exact shadow rays for every sharp medium would "
+                   "make the cloud of 1000 bulges 5.7x slower at 0.01: 1.43 s against 0.25 s")
+def test_a_cloud_of_sharp_lumps_at_the_default_tolerance_is_within_it():
+    """The lumps above at tolerance 0.01: above renderer.FINE_EXACT_TOL only dense, hard-edged
+    and puffy media take exact shadow rays, and the grid alone errs 2.35x (0.56x with every
+    lookup exact)."""
+    res = render_scene(_bumpy_cloud(0.01, **_LUMPS))
+    err = np.sqrt(np.mean((rgb_of(res) - _bumpy_cloud_truth(**_LUMPS)[:, None]) ** 2)) / \
+        _bumpy_cloud_truth(**_LUMPS).mean()
+    assert err <= 0.01
+
+
+def test_puffs_are_told_from_bulges_in_the_medium_and_faint_ones():
+    """objects.puff_fraction and perturbation_size against puffs' radii worked out by hand: a
+    bulge of amplitude -a (support radius r, Q = 1 - |x - c|^2 / r^2) standing in air where the
+    core's quadric is q makes medium where q - a (1 - d^2 / r^2)^3 <= 0, i.e. within d = r
+    sqrt(1 - (q / a)^(1/3)) of its centre; a bulge too faint to reach medium (a < q) and one
+    inside the core's medium are no puffs, their size their support's."""
+    from fclouds.objects import compile_scene
+    cam = {"type": "perspective", "fov_y_deg": 40.0, "width": 4, "height": 4,
+           "matrix_world": look_at((0, -6, 0), (0, 0, 0))}
+
+    def obj(perts):
+        o = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]}, "perturbations": perts,
+             "material": {"type": "volume", "density": 1.0, "edge": 0.1}}
+        return compile_scene(validate(make(cam, [o], []))).objects[0]
+
+    def bulge(c, r, a):
+        return {"center": list(c), "radii": [r] * 3, "amplitude": -a}
+    # the unit sphere's quadric |x|^2 - 1 is 3 two units from its centre
+    apart = [bulge((2, 0, 0), 0.5, 4.0), bulge((0, 2, 0), 0.5, 6.0), bulge((0, 0, 2), 0.4, 4.0)]
+    radius = [0.5 * math.sqrt(1 - (3 / 4) ** (1 / 3)), 0.5 * math.sqrt(1 - (3 / 6) ** (1 / 3)),
+              0.4 * math.sqrt(1 - (3 / 4) ** (1 / 3))]
+    o = obj(apart)
+    assert o.puff_fraction() == 1.0
+    assert o.perturbation_size() == pytest.approx(np.median(radius), rel=1e-7)
+    inner, faint = bulge((0, 0, 0), 0.3, 4.0), bulge((-2, 0, 0), 0.6, 2.0)
+    o = obj([inner, faint] + apart)
+    assert o.puff_fraction() == pytest.approx(0.6)
+    assert o.perturbation_size(puffs=True) == pytest.approx(np.median(radius), rel=1e-7)
+    assert o.perturbation_size() == pytest.approx(np.median(radius + [0.3, 0.6]), rel=1e-7)
+    o = obj([inner, faint])
+    assert o.puff_fraction() == 0.0 and o.perturbation_size() == pytest.approx(0.45)
 
 
 def test_hard_edged_side_lit_sphere_within_the_tolerance():

@@ -221,14 +221,52 @@ class CompiledObject:
             self._sboxes = quadric_boxes(-self.pcoef)
         return self._sboxes
 
-    def perturbation_size(self):
-        """The typical size of the perturbations: the median over those with a bounded support
-        of its box's smallest half-width (object space); inf without any."""
-        if self.npert == 0:
-            return math.inf
-        slo, shi, bounded = self._support_boxes()
-        w = 0.5 * (shi - slo)[bounded & np.all(shi >= slo, axis=1)]
-        return float(np.median(w.min(axis=1))) if len(w) else math.inf
+    def _bulge_features(self):
+        """(sizes, puffs) of the perturbations with a bounded, non-empty support (object space):
+        each one's feature size and whether it is a puff of its own.  The size is its support
+        box's smallest half-width w -- or, for a bulge whose F at its centre (where Q peaks at
+        Q_c) lies above minus its amplitude there, a = -f Q_c^3 (the bulge alone lifts that
+        spot out of the air), the radius of the medium it makes: with the rest of F held at its
+        centre's value, F <= 0 where (Q / Q_c)^3 >= 1 + F_c / a, i.e. within s w of the centre,
+        s = sqrt(1 - (1 + F_c / a)^(1/3)).  Bulges that overlap into one medium (F_c far below
+        -a) keep their support's size, so do dents and bulges that reach no medium (F_c >= 0)."""
+        if not hasattr(self, "_bfeat"):
+            slo, shi, bounded = self._support_boxes()
+            ok = np.nonzero(bounded & np.all(shi >= slo, axis=1))[0]
+            w = 0.5 * (shi - slo)[ok].min(axis=1) if len(ok) else np.zeros(0)
+            puff = np.zeros(len(ok), dtype=bool)
+            s = np.ones(len(ok))
+            bul = np.nonzero(self.amp[ok] < 0)[0]
+            if len(bul):
+                A, b, _ = qd.matrix_parts(self.pcoef[ok[bul]])
+                # the support's peak: grad Q = 2 A x + b = 0 (A negative definite: bounded)
+                ctr = np.linalg.solve(2.0 * A, -b[..., None])[..., 0]
+                qc = np.einsum("kj,kj->k", qd.phi(ctr), self.pcoef[ok[bul]])
+                a = -self.amp[ok[bul]] * np.maximum(qc, 0.0) ** 3
+                fc = self.F(ctr)
+                own = (fc < 0) & (fc > -a) & (a > 0)
+                with np.errstate(invalid="ignore", divide="ignore"):
+                    ss = np.sqrt(np.clip(1.0 - np.cbrt(1.0 + fc / a), 0.0, 1.0))
+                s[bul[own]] = ss[own]
+                puff[bul[own]] = True
+            self._bfeat = (w * s, puff)
+        return self._bfeat
+
+    def perturbation_size(self, puffs=False):
+        """The typical size of the perturbations' features: the median of _bulge_features'
+        sizes (object space; a puff counts by its own radius), or with puffs that of the puffs
+        alone (those being the features of a cloud of puffs); inf without any."""
+        sizes, puff = self._bulge_features()
+        if puffs:
+            sizes = sizes[puff]
+        return float(np.median(sizes)) if len(sizes) else math.inf
+
+    def puff_fraction(self):
+        """The fraction of the bounded perturbations that are puffs of their own
+        (_bulge_features): a cloud of separate puffs, whose sharp-edged shadows fall on one
+        another, rather than bulges merged into one medium; 0 without any."""
+        _, puff = self._bulge_features()
+        return float(np.mean(puff)) if len(puff) else 0.0
 
     def _brick_lists(self):
         """For a grid of bricks over the object's box, the perturbations whose support meets

@@ -71,6 +71,10 @@ FINE_EXACT_SPREAD = 1.0
 #: s at tolerance 1e-3 with 3 instead, for 0.16 -> 0.12x its tolerance)
 FINE_EXACT_SPREAD_TEXTURED = 10.0
 PERT_STEP_DIV = 12.0            # camera steps: at most this fraction of the perturbations' size
+#: an untextured medium is a cloud of puffs when at least this fraction of its perturbations are
+#: puffs of their own (objects.puff_fraction; the benchmark's cloud of 1000 bulges, merged into
+#: one medium: 0.09): its steps are sized by the puffs' radius, its shadows take exact rays
+PUFF_FRACTION = 0.25
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
@@ -183,8 +187,13 @@ class _Settings:
         # and a PERT_STEP_DIV-th of its perturbations' typical size: the light varies across
         # each bulge's shadow (the cloud of 1000 bulges, radii 0.23-0.54: steps 0.77x its 64th,
         # at tolerance 3e-4 / 1e-4 0.96x / 0.94x -> 0.67x / 0.60x; its time at 0.01 +15 %; the
-        # benchmark's other clouds' bulges are large enough to leave their steps as they were)
-        feat = min(feat, obj.perturbation_size() * float(scale.min()) / PERT_STEP_DIV)
+        # benchmark's other clouds' bulges are large enough to leave their steps as they were);
+        # in a cloud of puffs (PUFF_FRACTION), of the puffs' own radius (60 puffs of radius
+        # 0.25-0.4 at tolerance 3e-3 / 1e-3 / 3e-4: 0.92x / 1.14x / 0.92x its tolerance with
+        # steps by the bulges' supports, 0.69x / 0.59x / 0.91x by every bulge's feature size,
+        # puff or not, 0.37x / 0.47x / 0.72x by the puffs')
+        puffs = obj.texture is None and obj.puff_fraction() >= PUFF_FRACTION
+        feat = min(feat, obj.perturbation_size(puffs) * float(scale.min()) / PERT_STEP_DIV)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
@@ -566,10 +575,19 @@ class _Renderer:
         fine = self.st.tol < (FINE_EXACT_TOL_TEXTURED if textured else FINE_EXACT_TOL)
         dense = bool(self.volumes) and \
             max(o.sigma0 * _texture_mean(o) for o in self.volumes) * h_along >= 1.0
+        # A cloud of separate puffs (objects.puff_fraction): each puff's surface is sharper than a
+        # grid cell, and so are the shadows the puffs cast on one another, which the grid blurs
+        # across a cell laterally (finer entry tables did nothing for it): its lookups whose
+        # columns spread take exact shadow rays too, from the loosest tolerance on.  60 puffs
+        # of radius 0.18-0.3 / 0.25-0.4 / 0.3-0.5 (0.67 / 0.47 / 0.27 of them puffs; steps sized
+        # by their radius, tests/test_render_lighting.py's brute force): 1.44x / 1.29x / 1.31x
+        # their tolerance of 0.03 on the grid alone, 1.66x / 1.78x / 1.80x at 0.01; 0.48x /
+        # 0.52x / 0.47x and 0.35x / 0.47x / 0.50x so
+        puffy = any(o.texture is None and o.puff_fraction() >= PUFF_FRACTION for o in self.volumes)
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, self.st.tol * (
                 FINE_EXACT_SPREAD_TEXTURED if textured and not dense else FINE_EXACT_SPREAD))
-        if self.volumes and (dense or self.hard_edged or fine):
+        if self.volumes and (dense or self.hard_edged or fine or puffy):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light, a textured one on average): its terminator and its
             # self-shadows' edges are sharper than the grid resolves, so the lookups the
@@ -1415,6 +1433,43 @@ class _Renderer:
                 full_rows[adv] &= e_full[en]
         return bnd, ecur, bcur, full_rows
 
+    @staticmethod
+    def _sharp_crossings(obj, part, Fb, bnd, ts, m):
+        """(tl, span_in, entries) for the steps of rows part a soft edge's band is crossed in
+        within the step (F linear between the step's ends): the medium fills one end of such a
+        step, as behind a hard edge, so its light is sampled at the centre of that part, and
+        where it is entered, at depths through it (_entry_light)."""
+        f32 = np.float32
+        C = Fb.shape[1] - 1
+        g = Fb * f32(-1.0 / obj.edge)
+        g0, g1 = g[:, :-1], g[:, 1:]
+        dg = g1 - g0
+        with np.errstate(divide="ignore", invalid="ignore"):
+            x0 = -g0 / dg                       # where s leaves 0
+            x1 = (f32(1.0) - g0) / dg           # where it reaches 1
+            xm = np.clip(f32(0.5) * (x0 + x1), 0.0, 1.0)
+        ent = (g0 <= 0) & (g1 >= 1) & (x0 > f32(0.02))
+        ext = (g1 <= 0) & (g0 >= 1) & (x0 < f32(0.98))
+        if not (ent.any() or ext.any()):
+            return ts, None, None
+        bp = bnd[part]
+        L = bp[:, 1:] - bp[:, :-1]
+        # the inside part: from halfway through the band to the step's end (or start)
+        lo = np.where(ent, xm, 0.0)
+        hi = np.where(ext, xm, 1.0)
+        cut = ent | ext
+        tl = ts.copy()
+        tp = tl[part]
+        tp[cut] = (bp[:, :-1] + f32(0.5) * (lo + hi) * L)[cut]
+        tl[part] = tp
+        span_in = np.ones((m, C))
+        sp_ = span_in[part]
+        sp_[cut] = (hi - lo)[cut]
+        span_in[part] = sp_
+        ri, ci = np.nonzero(ent)
+        entries = (part[ri], ci, bp[ri, ci] + lo[ri, ci] * L[ri, ci], (1.0 - lo[ri, ci]) * L[ri, ci])
+        return tl, span_in, entries
+
     def _refine_soft_edge(self, obj, rc, rows, tm, bnd, s, ctx, Fb, misfit):
         """Steps where F is too far from the quadratic softedge.pass_mean fits to it over the
         step (small steep bulges, bands thinner than a step) get the mean over n sub-steps
@@ -1643,6 +1698,9 @@ class _Renderer:
                     self._refine_soft_edge(obj, rc, pr, tm, bnd[part], sp, ctx, Fb, misfit)
                 s[part] = sp
                 band = (part, Fb, sp)       # for the extinction's ramp across steps (below)
+                # a band crossed within a step (sharper than the step): the medium fills one end
+                # of it, its light is taken there (as behind a hard edge, below)
+                tl, span_in, entries = self._sharp_crossings(obj, part, Fb, bnd, ts, m)
             else:
                 # hard edge: the inside part of every step, found as in the exact Z-scan (interval
                 # refinement along the ray, bracketed roots), so that inside stretches shorter
@@ -1764,6 +1822,10 @@ class _Renderer:
                 # the step's light)
                 kap = f32(0.5) * rslope * (Lin * Lin).astype(f32)
                 ramp = self._extinction_ramp(obj, band, m, need, C)
+                if span_in is not None:
+                    # a step cut at a band sharper than itself: its light is taken within the
+                    # medium's part (_sharp_crossings), which the ramp would weight again
+                    ramp[span_in[need] < 1.0] = 0.0
                 # in a soft edge's band the extinction ramps across a step (the soft factor at
                 # its ends against its mean), which weights the light toward the step's far
                 # end: where the ramp is more than 5 % of the mean or the exponent curves, the
