@@ -693,7 +693,7 @@ def test_a_cloud_of_separate_puffs_is_within_the_tolerance(tol):
     supports.  Now a cloud of puffs takes exact shadow rays where the lookups' columns spread
     (renderer.PUFF_EXACT_SPREAD) and steps sized by the puffs' radius (objects.
     perturbation_size), and where a step holds a band sharper than itself its light is taken
-    within the medium's part (_Renderer._sharp_crossings): 0.36x / 0.52x / 0.47x / 0.37x /
+    within the medium's part (_Renderer._sharp_crossings): 0.43x / 0.60x / 0.54x / 0.37x /
     0.47x / 0.72x."""
     res = render_scene(_bumpy_cloud(tol, **_PUFFS))
     truth = _bumpy_cloud_truth(**_PUFFS)
@@ -713,7 +713,8 @@ def test_a_cloud_of_sharp_lumps_at_a_fine_tolerance_is_within_it(tol):
     step's light, taken at its midpoint, came from the air before the lump or deep inside it:
     1.66x / 2.05x its tolerances of 3e-3 / 1e-3 (exact shadow rays on).  Now such a step's light
     is taken within the medium's part, and at depths through it where the medium is entered
-    (_Renderer._sharp_crossings, _entry_light): 0.63x / 0.87x."""
+    (_Renderer._sharp_crossings, _entry_light): 0.63x / 0.87x (0.78x / 1.00x without the
+    depths)."""
     res = render_scene(_bumpy_cloud(tol, **_LUMPS))
     truth = _bumpy_cloud_truth(**_LUMPS)
     assert truth.max() > 0.2 and (truth > 0).sum() > 150
@@ -722,11 +723,11 @@ def test_a_cloud_of_sharp_lumps_at_a_fine_tolerance_is_within_it(tol):
 
 
 @pytest.mark.xfail(strict=True, reason="known: the light grid blurs the shadows of sharp lumps "
-                   "(2.35x the tolerance at 0.01); exact shadow rays for every sharp medium would "
+                   "(2.33x the tolerance at 0.01); exact shadow rays for every sharp medium would "
                    "make the cloud of 1000 bulges 5.7x slower at 0.01: 1.43 s against 0.25 s")
 def test_a_cloud_of_sharp_lumps_at_the_default_tolerance_is_within_it():
     """The lumps above at tolerance 0.01: above renderer.FINE_EXACT_TOL only dense, hard-edged
-    and puffy media take exact shadow rays, and the grid alone errs 2.35x (0.56x with every
+    and puffy media take exact shadow rays, and the grid alone errs 2.33x (0.56x with every
     lookup exact)."""
     res = render_scene(_bumpy_cloud(0.01, **_LUMPS))
     err = np.sqrt(np.mean((rgb_of(res) - _bumpy_cloud_truth(**_LUMPS)[:, None]) ** 2)) / \

@@ -1434,11 +1434,16 @@ class _Renderer:
         return bnd, ecur, bcur, full_rows
 
     @staticmethod
-    def _sharp_crossings(obj, part, Fb, bnd, ts, m):
+    def _sharp_crossings(obj, part, Fb, bnd, ts, m, depths):
         """(tl, span_in, entries) for the steps of rows part a soft edge's band is crossed in
-        within the step (F linear between the step's ends): the medium fills one end of such a
-        step, as behind a hard edge, so its light is sampled at the centre of that part, and
-        where it is entered, at depths through it (_entry_light)."""
+        within the step (F taken as linear between the step's ends): the medium fills one end of
+        such a step, as behind a hard edge, so its light is sampled at the centre of that part
+        (from halfway through the band), and with depths (below FINE_EXACT_TOL) where it is
+        entered, at depths through it (_entry_light).  The midpoint's light came from the air
+        before a lump of sharp surface (60 bulges of radius 0.4-0.6: 1.66x / 2.05x its
+        tolerances of 3e-3 / 1e-3; 0.78x / 1.00x with the light in the medium's part, 0.63x /
+        0.87x with the depths).  At coarser tolerances the depths' lookups cost more than they
+        gain (the cloud of 1000 bulges: 12 % more samples at 0.01, its error unchanged)."""
         f32 = np.float32
         C = Fb.shape[1] - 1
         g = Fb * f32(-1.0 / obj.edge)
@@ -1466,6 +1471,8 @@ class _Renderer:
         sp_ = span_in[part]
         sp_[cut] = (hi - lo)[cut]
         span_in[part] = sp_
+        if not depths:
+            return tl, span_in, None
         ri, ci = np.nonzero(ent)
         entries = (part[ri], ci, bp[ri, ci] + lo[ri, ci] * L[ri, ci], (1.0 - lo[ri, ci]) * L[ri, ci])
         return tl, span_in, entries
@@ -1700,7 +1707,8 @@ class _Renderer:
                 band = (part, Fb, sp)       # for the extinction's ramp across steps (below)
                 # a band crossed within a step (sharper than the step): the medium fills one end
                 # of it, its light is taken there (as behind a hard edge, below)
-                tl, span_in, entries = self._sharp_crossings(obj, part, Fb, bnd, ts, m)
+                tl, span_in, entries = self._sharp_crossings(obj, part, Fb, bnd, ts, m,
+                                                             st.tol < FINE_EXACT_TOL)
             else:
                 # hard edge: the inside part of every step, found as in the exact Z-scan (interval
                 # refinement along the ray, bracketed roots), so that inside stretches shorter
