@@ -243,7 +243,7 @@ class CompiledObject:
                 ctr = np.linalg.solve(2.0 * A, -b[..., None])[..., 0]
                 qc = np.einsum("kj,kj->k", qd.phi(ctr), self.pcoef[ok[bul]])
                 a = -self.amp[ok[bul]] * np.maximum(qc, 0.0) ** 3
-                fc = self.F(ctr)
+                fc = self._F_direct(ctr) if self.npert <= 2048 else self.F(ctr)
                 own = (fc < 0) & (fc > -a) & (a > 0)
                 with np.errstate(invalid="ignore", divide="ignore"):
                     ss = np.sqrt(np.clip(1.0 - np.cbrt(1.0 + fc / a), 0.0, 1.0))
@@ -251,6 +251,18 @@ class CompiledObject:
                 puff[bul[own]] = True
             self._bfeat = (w * s, puff)
         return self._bfeat
+
+    def _F_direct(self, p):
+        """F at points p (n, 3) summing every perturbation, in chunks of points: for the few
+        points _bulge_features asks about, cheaper than sorting them into bricks (whose lists
+        took the cloud of 1000 bulges 14 ms to build, against 6 ms for its 1000 centres so)."""
+        ph = qd.phi(p)
+        v = ph @ self.coef
+        step = max(1, (1 << 18) // max(self.npert, 1))
+        for s0 in range(0, len(p), step):
+            q = np.maximum(ph[s0:s0 + step] @ self.pcoef.T, 0.0)
+            v[s0:s0 + step] += (q * q * q) @ self.amp
+        return v
 
     def perturbation_size(self, puffs=False):
         """The typical size of the perturbations' features: the median of _bulge_features'
