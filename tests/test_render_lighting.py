@@ -724,7 +724,7 @@ def test_a_cloud_of_sharp_lumps_at_a_fine_tolerance_is_within_it(tol):
 
 @pytest.mark.xfail(strict=True, reason="known: the light grid blurs the shadows of sharp lumps "
                    "(2.33x the tolerance at 0.01); exact shadow rays for every sharp medium would "
-                   "make the cloud of 1000 bulges 5.7x slower at 0.01: 1.43 s against 0.25 s")
+                   "make the cloud of 1000 bulges 3.1x slower at 0.01: 0.96 s against 0.30 s")
 def test_a_cloud_of_sharp_lumps_at_the_default_tolerance_is_within_it():
     """The lumps above at tolerance 0.01: above renderer.FINE_EXACT_TOL only dense, hard-edged
     and puffy media take exact shadow rays, and the grid alone errs 2.33x (0.56x with every

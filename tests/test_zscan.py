@@ -1,5 +1,7 @@
 """The Z-scan's step formulas against direct numerical integration."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -154,6 +156,67 @@ def test_line_optical_depth_at_a_tolerance_resolves_many_bulges():
     assert rms(steps=8) > 5e-3
     for tol in (1e-3, 3e-4, 1e-4):
         assert rms(tol=tol) <= 0.1 * tol
+
+
+def test_parallel_lines_through_many_bulges_take_only_those_that_may_meet_them(monkeypatch):
+    """Lines toward a sun through an object of 48 perturbations or more are offered, patch by
+    patch of the plane across them, only the perturbations whose support box's shadow covers the
+    patch and reaches past the lines' start (zscan._line_coefficients): the optical depths must
+    be those of every perturbation offered to every line -- through 400 bulges, from points
+    inside and around the cloud (some behind every bulge toward the light, some beyond the
+    box), along a direction askew to the object's axes and under a rotated, scaled transform --
+    and lines not parallel (a point light's) keep every perturbation."""
+    from fclouds import scene as sc
+    from fclouds.objects import compile_scene
+    from reference import untextured_cumulus
+    rng = np.random.default_rng(5)
+    c = rng.uniform(-1, 1, (3000, 3))
+    c = c[np.sum(c * c, axis=1) <= 1.0][:400] * np.array([2.0, 1.5, 1.0])
+    perts = [{"center": c[i].tolist(), "radii": [float(r)] * 3, "amplitude": -2.5}
+             for i, r in enumerate(rng.uniform(0.15, 0.4, len(c)))]
+    t = 0.6
+    M = np.array([[1.3 * math.cos(t), -math.sin(t), 0, 0.4], [1.3 * math.sin(t), math.cos(t), 0, -0.2],
+                  [0, 0, 0.8, 1.0], [0, 0, 0, 1]])
+    obj = compile_scene(sc.validate({
+        "format": "functional-clouds", "version": 1, "camera": untextured_cumulus()["camera"],
+        "objects": [{"primitive": {"type": "ellipsoid", "radii": [0.8, 0.6, 0.4]},
+                     "perturbations": perts, "matrix_world": M.tolist(),
+                     "material": {"type": "volume", "density": 4.0, "edge": 0.25}}]})).objects[0]
+    lo, hi = obj.world_box()
+    p = lo - 0.5 + (hi - lo + 1.0) * rng.random((12000, 3))
+    d = np.broadcast_to(np.array([0.35, -0.6, 0.72]) / np.linalg.norm([0.35, -0.6, 0.72]),
+                        p.shape).copy()
+    dist = np.where(rng.random(len(p)) < 0.3, rng.uniform(0.2, 2.0, len(p)), np.inf)
+    got = zscan.line_optical_depth(obj, p, d, dist, tol=1e-3)
+    monkeypatch.setattr(zscan, "LINE_PRUNE_MIN", 10 ** 9)
+    want = zscan.line_optical_depth(obj, p, d, dist, tol=1e-3)
+    assert (want > 0.1).sum() > 500 and (want == 0).sum() > 100
+    np.testing.assert_allclose(got, want, rtol=1e-12, atol=1e-12)
+    # lines starting on one plane across the direction, through the cloud's middle: each
+    # patch's lines start at one depth, and the bulges the plane cuts must stay theirs
+    u = np.cross(d[0], [0.0, 0.0, 1.0])
+    u /= np.linalg.norm(u)
+    v = np.cross(d[0], u)
+    a, b = np.meshgrid(np.linspace(-3, 3, 60), np.linspace(-3, 3, 60))
+    q = 0.5 * (lo + hi) + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v
+    dq, inf = d[:len(q)], np.full(len(q), np.inf)
+    want_q = zscan.line_optical_depth(obj, q, dq, inf, tol=1e-3)
+    monkeypatch.setattr(zscan, "LINE_PRUNE_MIN", 48)
+    np.testing.assert_allclose(zscan.line_optical_depth(obj, q, dq, inf, tol=1e-3), want_q,
+                               rtol=1e-12, atol=1e-12)
+    assert (want_q > 0.1).sum() > 300
+    # pruned: fewer perturbation slots per line than the whole cloud
+    monkeypatch.setattr(zscan, "LINE_PRUNE_MIN", 48)
+    rc = zscan._line_coefficients(obj, p, d, dist)
+    full = zscan.RayCoefficients(obj, p, d, np.arange(obj.npert), t_lo=np.zeros(len(p)), t_hi=dist)
+    np.testing.assert_array_equal(np.count_nonzero(rc.amp, axis=1),
+                                  np.count_nonzero(full.amp, axis=1))
+    # a point light's lines, not parallel: every perturbation offered (the same object as above)
+    d2 = p - np.array([0.0, 0.0, 30.0])
+    d2 /= np.linalg.norm(d2, axis=1, keepdims=True)
+    rc2 = zscan._line_coefficients(obj, p, -d2, dist)
+    np.testing.assert_array_equal(rc2.amp, zscan.RayCoefficients(
+        obj, p, -d2, np.arange(obj.npert), t_lo=np.zeros(len(p)), t_hi=dist).amp)
 
 
 def test_step_optical_depths_are_the_brute_force_integral():

@@ -897,6 +897,63 @@ def line_steps(rc, rows, tol):
     return ns
 
 
+#: line_optical_depth's lines of an object with at least this many perturbations, all along one
+#: direction (toward a sun), take their perturbations patch by patch of the plane across it:
+#: those whose support's box casts its shadow on the patch and reaches past the lines' start
+#: (RayCoefficients would solve every line against every perturbation first: the cloud of 1000
+#: bulges at tolerance 3e-3 spent 3.7 of its 4.9 s there) ...
+LINE_PRUNE_MIN = 48
+#: ... in at most this many patches per side of the lines' extent across it
+LINE_PRUNE_CELLS = 12
+
+
+def _line_coefficients(obj, origins, dirs, dist):
+    """RayCoefficients of the lines origins + t dirs, t in [0, dist], for line_optical_depth:
+    every perturbation offered to every line, or (LINE_PRUNE_MIN) to parallel lines only those
+    whose support may meet them."""
+    n = len(origins)
+    t_lo, t_hi = np.zeros(n), np.asarray(dist, dtype=np.float64)
+    if obj.npert < LINE_PRUNE_MIN or n < 4 * LINE_PRUNE_CELLS or \
+            np.any(np.ptp(dirs, axis=0) > 0):
+        return RayCoefficients(obj, origins, dirs, np.arange(obj.npert), t_lo=t_lo, t_hi=t_hi)
+    Minv = obj.Minv
+    oo = qd.transform(origins, Minv[:3, :3], Minv[:3, 3])
+    do = qd.transform(np.asarray(dirs[:1], dtype=np.float64), Minv[:3, :3])[0]
+    e = np.eye(3)[np.argmin(np.abs(do))]
+    u = np.cross(do, e)
+    u /= np.linalg.norm(u)
+    v = np.cross(do, u)
+    v /= np.linalg.norm(v)
+    P = np.stack([u, v, do / float(do @ do)])        # across (2) and t along the direction
+    ruv = oo @ P.T                                   # (n, 3): across, and t of the origin
+    slo, shi, bounded = obj._support_boxes()
+    every = ~bounded & ~np.any(slo > shi, axis=1)   # unbounded supports: every line
+    K = obj.npert
+    plo = np.full((K, 3), np.inf)
+    phi = np.full((K, 3), -np.inf)
+    b = np.nonzero(bounded & np.all(shi >= slo, axis=1))[0]
+    if len(b):
+        c = qd.box_corners(slo[b], shi[b]) @ P.T     # (k, 8, 3)
+        plo[b], phi[b] = c.min(axis=1), c.max(axis=1)
+    lo, hi = ruv[:, :2].min(axis=0), ruv[:, :2].max(axis=0)
+    size = np.maximum((hi - lo) / LINE_PRUNE_CELLS, 1e-12)
+    ij = np.minimum(((ruv[:, :2] - lo) / size).astype(np.int64), LINE_PRUNE_CELLS - 1)
+    cell = ij[:, 0] * LINE_PRUNE_CELLS + ij[:, 1]
+    order = np.argsort(cell, kind="stable")
+    bounds = np.flatnonzero(np.r_[True, cell[order][1:] != cell[order][:-1], True])
+    parts = []
+    for k in range(len(bounds) - 1):
+        rows = order[bounds[k]:bounds[k + 1]]
+        r = ruv[rows]
+        meet = (np.all(plo[:, :2] <= r[:, :2].max(axis=0), axis=1)
+                & np.all(phi[:, :2] >= r[:, :2].min(axis=0), axis=1)
+                & (phi[:, 2] >= r[:, 2].min()))
+        perts = np.flatnonzero(meet | every)
+        parts.append((rows, RayCoefficients(obj, origins[rows], dirs[rows], perts,
+                                            t_lo=t_lo[rows], t_hi=t_hi[rows])))
+    return RayCoefficients.assemble(n, parts)
+
+
 def _chord_F(rc, rows, a, b, tm, x):
     """F (float32, as step_mean takes it) at fractions x of chords [a, b] of rows.  (F summed in
     float64 and rounded differs from F summed in float32 by a few units of its terms' 1e-7: far
@@ -935,8 +992,7 @@ def line_optical_depth(obj, origins, dirs, dist, steps=LINE_STEPS, tol=None):
     out = np.zeros(n)
     if n == 0:
         return out
-    rc = RayCoefficients(obj, origins, dirs, np.arange(obj.npert), t_lo=np.zeros(n),
-                         t_hi=np.asarray(dist, dtype=np.float64))
+    rc = _line_coefficients(obj, origins, dirs, dist)
     a = np.maximum(rc.clip0, 0.0)
     b = np.minimum(rc.clip1, dist)
     rows = np.nonzero(b > a)[0]
