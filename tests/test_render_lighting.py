@@ -661,6 +661,15 @@ def _bumpy_cloud_truth(**cloud):
     return (4.0 * radiance(0.001) - radiance(0.002)) / 3.0
 
 
+def _bumpy_cloud_error(tol, **cloud):
+    """The render of _bumpy_cloud(tol, **cloud) against _bumpy_cloud_truth: RGB, RMSE over the
+    mean (the truth checked to hold a cloud first)."""
+    res = render_scene(_bumpy_cloud(tol, **cloud))
+    truth = _bumpy_cloud_truth(**cloud)
+    assert truth.max() > 0.2 and (truth > 0).sum() > 150
+    return np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
+
+
 @pytest.mark.parametrize("tol", [1e-3, 3e-4, 1e-4])
 def test_a_cloud_of_small_bulges_at_a_fine_tolerance_is_within_it(tol):
     """Where the light enters the cloud its lookups read the entry tables, which interpolate
@@ -671,11 +680,7 @@ def test_a_cloud_of_small_bulges_at_a_fine_tolerance_is_within_it(tol):
     lookups' spread said 0, so no tolerance sent them along their shadow rays.  Their spread
     now includes what the entry's curvature correction moves tau by (lighting._Grid.
     _fine_lookup): 0.78x / 0.76x / 0.84x."""
-    res = render_scene(_bumpy_cloud(tol))
-    truth = _bumpy_cloud_truth()
-    assert truth.max() > 0.2 and (truth > 0).sum() > 150
-    err = np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
-    assert err <= tol
+    assert _bumpy_cloud_error(tol) <= tol
 
 
 _PUFFS = dict(radii=(0.25, 0.4), lift=1.5)
@@ -695,11 +700,7 @@ def test_a_cloud_of_separate_puffs_is_within_the_tolerance(tol):
     perturbation_size), and where a step holds a band sharper than itself its light is taken
     within the medium's part (_Renderer._sharp_crossings): 0.43x / 0.60x / 0.54x / 0.37x /
     0.47x / 0.72x."""
-    res = render_scene(_bumpy_cloud(tol, **_PUFFS))
-    truth = _bumpy_cloud_truth(**_PUFFS)
-    assert truth.max() > 0.2 and (truth > 0).sum() > 150
-    err = np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
-    assert err <= tol
+    assert _bumpy_cloud_error(tol, **_PUFFS) <= tol
 
 
 _LUMPS = dict(radii=(0.4, 0.6), lift=1.5)
@@ -715,11 +716,7 @@ def test_a_cloud_of_sharp_lumps_at_a_fine_tolerance_is_within_it(tol):
     is taken within the medium's part, and at depths through it where the medium is entered
     (_Renderer._sharp_crossings, _entry_light): 0.63x / 0.87x (0.78x / 1.00x without the
     depths)."""
-    res = render_scene(_bumpy_cloud(tol, **_LUMPS))
-    truth = _bumpy_cloud_truth(**_LUMPS)
-    assert truth.max() > 0.2 and (truth > 0).sum() > 150
-    err = np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
-    assert err <= tol
+    assert _bumpy_cloud_error(tol, **_LUMPS) <= tol
 
 
 @pytest.mark.xfail(strict=True, reason="known: the light grid blurs the shadows of sharp lumps "
@@ -729,10 +726,7 @@ def test_a_cloud_of_sharp_lumps_at_the_default_tolerance_is_within_it():
     """The lumps above at tolerance 0.01: above renderer.FINE_EXACT_TOL only dense, hard-edged
     and puffy media take exact shadow rays, and the grid alone errs 2.33x (0.56x with every
     lookup exact)."""
-    res = render_scene(_bumpy_cloud(0.01, **_LUMPS))
-    err = np.sqrt(np.mean((rgb_of(res) - _bumpy_cloud_truth(**_LUMPS)[:, None]) ** 2)) / \
-        _bumpy_cloud_truth(**_LUMPS).mean()
-    assert err <= 0.01
+    assert _bumpy_cloud_error(0.01, **_LUMPS) <= 0.01
 
 
 def test_puffs_are_told_from_bulges_in_the_medium_and_faint_ones():

@@ -253,12 +253,15 @@ class CompiledObject:
         return self._bfeat
 
     def _F_direct(self, p):
-        """F at points p (n, 3) summing every perturbation, in chunks of points: for the few
-        points _bulge_features asks about, cheaper than sorting them into bricks (whose lists
-        took the cloud of 1000 bulges 14 ms to build, against 6 ms for its 1000 centres so)."""
+        """F at points p (n, 3) summing every perturbation, in chunks of points: F's way with
+        few perturbations or points, and _bulge_features' for the bulges' centres (cheaper than
+        sorting them into bricks, whose lists took the cloud of 1000 bulges 14 ms to build,
+        against 6 ms for its 1000 centres so)."""
         ph = qd.phi(p)
         v = ph @ self.coef
-        step = max(1, (1 << 18) // max(self.npert, 1))
+        if not self.npert:
+            return v
+        step = max(1, (1 << 18) // self.npert)
         for s0 in range(0, len(p), step):
             q = np.maximum(ph[s0:s0 + step] @ self.pcoef.T, 0.0)
             v[s0:s0 + step] += (q * q * q) @ self.amp
@@ -304,14 +307,11 @@ class CompiledObject:
     def F(self, p):
         """F at object-space points (n, 3); with many perturbations each point evaluates only
         those whose support box meets its brick of the object's box."""
-        ph = qd.phi(p)
-        v = ph @ self.coef
-        if not self.npert:
-            return v
         if (self.npert < self.BRICK_MIN_PERTS or len(p) * self.npert < 65536
                 or not np.all(np.isfinite(self.box[0]))):
-            q = np.maximum(ph @ self.pcoef.T, 0.0)
-            return v + (q * q * q) @ self.amp
+            return self._F_direct(p)
+        ph = qd.phi(p)
+        v = ph @ self.coef
         lo, size, lists = self._brick_lists()
         nb = self.BRICKS
         ijk = np.clip(np.floor((p - lo) / size), 0, nb - 1).astype(np.int64)

@@ -192,8 +192,7 @@ class _Settings:
         # 0.25-0.4 at tolerance 3e-3 / 1e-3 / 3e-4: 0.92x / 1.14x / 0.92x its tolerance with
         # steps by the bulges' supports, 0.69x / 0.59x / 0.91x by every bulge's feature size,
         # puff or not, 0.37x / 0.47x / 0.72x by the puffs')
-        puffs = obj.texture is None and obj.puff_fraction() >= PUFF_FRACTION
-        feat = min(feat, obj.perturbation_size(puffs) * float(scale.min()) / PERT_STEP_DIV)
+        feat = min(feat, obj.perturbation_size(_puffy(obj)) * float(scale.min()) / PERT_STEP_DIV)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
@@ -246,6 +245,11 @@ def _texture_mean(obj):
     if "mean" not in d:
         d["mean"] = float(np.mean(obj.texture.grid, dtype=np.float64))
     return (1.0 - d["mean"]) if obj.inverse else d["mean"]
+
+
+def _puffy(obj):
+    """Whether an untextured volume is a cloud of puffs (PUFF_FRACTION of its perturbations)."""
+    return obj.texture is None and obj.puff_fraction() >= PUFF_FRACTION
 
 
 def _shadow_feature(volumes):
@@ -583,7 +587,7 @@ class _Renderer:
         # by their radius, tests/test_render_lighting.py's brute force): 1.44x / 1.29x / 1.31x
         # their tolerance of 0.03 on the grid alone, 1.66x / 1.78x / 1.80x at 0.01; 0.48x /
         # 0.52x / 0.47x and 0.35x / 0.47x / 0.50x so
-        puffy = any(o.texture is None and o.puff_fraction() >= PUFF_FRACTION for o in self.volumes)
+        puffy = any(_puffy(o) for o in self.volumes)
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, self.st.tol * (
                 FINE_EXACT_SPREAD_TEXTURED if textured and not dense else FINE_EXACT_SPREAD))
@@ -1448,34 +1452,32 @@ class _Renderer:
         C = Fb.shape[1] - 1
         g = Fb * f32(-1.0 / obj.edge)
         g0, g1 = g[:, :-1], g[:, 1:]
-        dg = g1 - g0
-        with np.errstate(divide="ignore", invalid="ignore"):
-            x0 = -g0 / dg                       # where s leaves 0
-            x1 = (f32(1.0) - g0) / dg           # where it reaches 1
-            xm = np.clip(f32(0.5) * (x0 + x1), 0.0, 1.0)
-        ent = (g0 <= 0) & (g1 >= 1) & (x0 > f32(0.02))
-        ext = (g1 <= 0) & (g0 >= 1) & (x0 < f32(0.98))
-        if not (ent.any() or ext.any()):
+        # entered (s from 0 to 1) or left (1 to 0) within the step: there |g1 - g0| >= 1
+        ent = (g0 <= 0) & (g1 >= 1)
+        ri, ci = np.nonzero(ent | ((g1 <= 0) & (g0 >= 1)))
+        if len(ri) == 0:
             return ts, None, None
-        bp = bnd[part]
-        L = bp[:, 1:] - bp[:, :-1]
-        # the inside part: from halfway through the band to the step's end (or start)
-        lo = np.where(ent, xm, 0.0)
-        hi = np.where(ext, xm, 1.0)
-        cut = ent | ext
+        a0, e = g0[ri, ci], ent[ri, ci]
+        dg = g1[ri, ci] - a0
+        x0 = -a0 / dg                                   # where s leaves 0
+        xm = np.clip(f32(0.5) * (x0 + (f32(1.0) - a0) / dg), 0.0, 1.0)   # the band's middle
+        keep = np.where(e, x0 > f32(0.02), x0 < f32(0.98))
+        ri, ci, e, xm = ri[keep], ci[keep], e[keep], xm[keep]
+        if len(ri) == 0:
+            return ts, None, None
+        # the inside part: from the band's middle to the step's end (or from its start)
+        lo = np.where(e, xm, 0.0)
+        hi = np.where(e, 1.0, xm)
+        b0 = bnd[part[ri], ci]
+        L = bnd[part[ri], ci + 1] - b0
         tl = ts.copy()
-        tp = tl[part]
-        tp[cut] = (bp[:, :-1] + f32(0.5) * (lo + hi) * L)[cut]
-        tl[part] = tp
+        tl[part[ri], ci] = b0 + 0.5 * (lo + hi) * L
         span_in = np.ones((m, C))
-        sp_ = span_in[part]
-        sp_[cut] = (hi - lo)[cut]
-        span_in[part] = sp_
+        span_in[part[ri], ci] = hi - lo
         if not depths:
             return tl, span_in, None
-        ri, ci = np.nonzero(ent)
-        entries = (part[ri], ci, bp[ri, ci] + lo[ri, ci] * L[ri, ci], (1.0 - lo[ri, ci]) * L[ri, ci])
-        return tl, span_in, entries
+        en = np.nonzero(e)[0]
+        return tl, span_in, (part[ri[en]], ci[en], b0[en] + lo[en] * L[en], (1.0 - lo[en]) * L[en])
 
     def _refine_soft_edge(self, obj, rc, rows, tm, bnd, s, ctx, Fb, misfit):
         """Steps where F is too far from the quadratic softedge.pass_mean fits to it over the
