@@ -17,6 +17,8 @@ step mapped back through the perspective transform) and tau = sigma L,
     opacity = 1 - exp(-tau) = -expm1(-tau),   radiance += T * j * L * (-expm1(-tau) / tau).
 """
 
+import math
+
 import numpy as np
 
 from . import quadrics as qd
@@ -318,15 +320,14 @@ class RayCoefficients:
                 if k == 0:
                     parts.append((np.zeros((m, 0)),) * 4 + (0,))
                     continue
-                # slot of (perturbation p, ray r): how many of r's perturbations before p are live
-                slot = np.empty(touch.shape, dtype=np.int64)
-                cnt = np.arange(0, m * k, k, dtype=np.int64)      # the ray's first slot
-                for p_ in range(len(perts)):
-                    slot[p_] = cnt
-                    cnt += touch[p_]
+                # slot of a live (perturbation p, ray r): r's first slot plus how many of r's
+                # perturbations before p are live (a running count down the perturbations; a
+                # Python loop over them had cost 60-1000 iterations per call, most of the time of
+                # the exact shadow rays' many small patches, _line_coefficients)
                 src = np.flatnonzero(touch)
                 pk = src // m
-                dst = np.take(slot.ravel(), src)
+                before = np.cumsum(touch, axis=0, dtype=np.int64).ravel()
+                dst = np.take(before, src) - 1 + (src - pk * m) * k
 
                 def pack(vals):
                     out = np.zeros(m * k)
@@ -903,8 +904,11 @@ def line_steps(rc, rows, tol):
 #: (RayCoefficients would solve every line against every perturbation first: the cloud of 1000
 #: bulges at tolerance 3e-3 spent 3.7 of its 4.9 s there) ...
 LINE_PRUNE_MIN = 48
-#: ... in at most this many patches per side of the lines' extent across it
+#: ... in at most this many patches per side of the lines' extent across it, and patches of
+#: about this many lines at least (each patch's RayCoefficients costs ~0.2 ms however few lines
+#: it holds: as much as 3000 line-perturbation pairs)
 LINE_PRUNE_CELLS = 12
+LINE_PRUNE_LINES = 64
 
 
 def _line_coefficients(obj, origins, dirs, dist):
@@ -913,8 +917,8 @@ def _line_coefficients(obj, origins, dirs, dist):
     whose support may meet them."""
     n = len(origins)
     t_lo, t_hi = np.zeros(n), np.asarray(dist, dtype=np.float64)
-    if obj.npert < LINE_PRUNE_MIN or n < 4 * LINE_PRUNE_CELLS or \
-            np.any(np.ptp(dirs, axis=0) > 0):
+    cells = min(LINE_PRUNE_CELLS, max(1, int(math.sqrt(n / LINE_PRUNE_LINES))))
+    if obj.npert < LINE_PRUNE_MIN or n < 2 or np.any(np.ptp(dirs, axis=0) > 0):
         return RayCoefficients(obj, origins, dirs, np.arange(obj.npert), t_lo=t_lo, t_hi=t_hi)
     Minv = obj.Minv
     oo = qd.transform(origins, Minv[:3, :3], Minv[:3, 3])
@@ -936,9 +940,9 @@ def _line_coefficients(obj, origins, dirs, dist):
         c = qd.box_corners(slo[b], shi[b]) @ P.T     # (k, 8, 3)
         plo[b], phi[b] = c.min(axis=1), c.max(axis=1)
     lo, hi = ruv[:, :2].min(axis=0), ruv[:, :2].max(axis=0)
-    size = np.maximum((hi - lo) / LINE_PRUNE_CELLS, 1e-12)
-    ij = np.minimum(((ruv[:, :2] - lo) / size).astype(np.int64), LINE_PRUNE_CELLS - 1)
-    cell = ij[:, 0] * LINE_PRUNE_CELLS + ij[:, 1]
+    size = np.maximum((hi - lo) / cells, 1e-12)
+    ij = np.minimum(((ruv[:, :2] - lo) / size).astype(np.int64), cells - 1)
+    cell = ij[:, 0] * cells + ij[:, 1]
     order = np.argsort(cell, kind="stable")
     bounds = np.flatnonzero(np.r_[True, cell[order][1:] != cell[order][:-1], True])
     parts = []
