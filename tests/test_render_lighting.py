@@ -719,14 +719,47 @@ def test_a_cloud_of_sharp_lumps_at_a_fine_tolerance_is_within_it(tol):
     assert _bumpy_cloud_error(tol, **_LUMPS) <= tol
 
 
-@pytest.mark.xfail(strict=True, reason="known: the light grid blurs the shadows of sharp lumps "
-                   "(2.33x the tolerance at 0.01); exact shadow rays for every sharp medium would "
-                   "make the cloud of 1000 bulges 3.1x slower at 0.01: 0.96 s against 0.30 s")
-def test_a_cloud_of_sharp_lumps_at_the_default_tolerance_is_within_it():
-    """The lumps above at tolerance 0.01: above renderer.FINE_EXACT_TOL only dense, hard-edged
-    and puffy media take exact shadow rays, and the grid alone errs 2.33x (0.56x with every
-    lookup exact)."""
-    assert _bumpy_cloud_error(0.01, **_LUMPS) <= 0.01
+@pytest.mark.parametrize("tol", [0.03, 0.01])
+def test_a_cloud_of_sharp_lumps_at_coarse_and_default_tolerances_is_within_it(tol):
+    """The lumps above at tolerances 0.03 and 0.01: where one lump's shadow falls on another's
+    lit face the light grid reads light or shadow a cell off, a few pixels far too dark or
+    bright (a tenth of the pixels held 96 % of the squared error): 1.48x / 2.33x on the grid
+    alone.  A medium whose soft band is thinner than a grid cell, its shadow rays carrying few
+    perturbations (renderer._sharp_shadows), now takes exact shadow rays where its lookups'
+    columns spread: 0.73x / 0.70x."""
+    assert _bumpy_cloud_error(tol, **_LUMPS) <= tol
+
+
+def test_a_band_and_the_perturbations_a_shadow_ray_meets_are_measured():
+    """objects.band_thickness and perturbations_per_chord against values worked out by hand.  A
+    sphere of radius R, F = |x|^2 / R^2 - 1, edge w: in the band (R sqrt(1 - w) < |x| < R)
+    edge / |grad F| = w R^2 / (2 |x|), whose median over the band's volume is at rho with rho^3
+    = R^3 (1 + (1 - w)^(3/2)) / 2; scaled by 2 in the world, twice that.  Bulges of radius 0.5
+    centred on the x axis 1.5 apart, the core's sphere the middle one's: a line along x that
+    meets any of them meets all (their supports are the same cylinder's cross-section), a
+    line along y one; five bulges about one centre: all five."""
+    from fclouds.objects import compile_scene
+    cam = {"type": "perspective", "fov_y_deg": 40.0, "width": 4, "height": 4,
+           "matrix_world": look_at((0, -6, 0), (0, 0, 0))}
+
+    def obj(R, perts, scale=1.0, edge=0.25):
+        o = {"primitive": {"type": "ellipsoid", "radii": [R] * 3}, "perturbations": perts,
+             "matrix_world": np.diag([scale, scale, scale, 1.0]).tolist(),
+             "material": {"type": "volume", "density": 1.0, "edge": edge}}
+        return compile_scene(validate(make(cam, [o], []))).objects[0]
+
+    for R, w, scale in [(1.0, 0.25, 1.0), (0.6, 0.1, 2.0)]:
+        rho = R * ((1.0 + (1.0 - w) ** 1.5) / 2.0) ** (1.0 / 3.0)
+        assert obj(R, [], scale, w).band_thickness() == pytest.approx(
+            scale * w * R * R / (2.0 * rho), rel=0.01)
+    assert obj(1.0, [], edge=0.0).band_thickness() == math.inf
+    row = [{"center": [1.5 * k, 0.0, 0.0], "radii": [0.5] * 3, "amplitude": -2.0}
+           for k in (-2, -1, 0, 1, 2)]
+    o = obj(0.5, row)
+    assert o.perturbations_per_chord((1.0, 0.0, 0.0)) == pytest.approx(5.0)
+    assert o.perturbations_per_chord((0.0, -1.0, 0.0)) == pytest.approx(1.0)
+    same = [{"center": [0.0, 0.0, 0.0], "radii": [0.5] * 3, "amplitude": -a} for a in (1, 2, 3, 4, 5)]
+    assert obj(0.5, same).perturbations_per_chord((0.3, -0.5, 0.8)) == pytest.approx(5.0)
 
 
 def test_puffs_are_told_from_bulges_in_the_medium_and_faint_ones():

@@ -283,6 +283,57 @@ class CompiledObject:
         _, puff = self._bulge_features()
         return float(np.mean(puff)) if len(puff) else 0.0
 
+    def band_thickness(self, n=8192):
+        """The soft edge's band (-edge < F < 0) across its thickness, world units: the median of
+        edge / |grad F| (F's gradient taken to world space) over the band's points among n
+        points spread over the object's box (a fixed sequence: the same every render).  0 when
+        the medium is there but no point falls in its band (far thinner than the box / n^(1/3));
+        inf for a hard edge, an unbounded box or no medium at those points."""
+        if not hasattr(self, "_band"):
+            lo, hi = self.box
+            self._band = math.inf
+            if self.edge > 0 and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
+                p = lo + (hi - lo) * np.random.default_rng(12345).random((n, 3))
+                Fv = self.F(p)
+                band = np.nonzero((Fv < 0) & (Fv > -self.edge))[0]
+                if len(band) >= 16:
+                    gw = self.gradient(p[band]) @ self.Minv[:3, :3]
+                    self._band = float(np.median(self.edge / np.maximum(
+                        np.linalg.norm(gw, axis=1), 1e-300)))
+                elif np.any(Fv < 0):
+                    self._band = 0.0
+        return self._band
+
+    def perturbations_per_chord(self, direction, n=8):
+        """How many perturbations a line along direction (world) meets on average, over the
+        lines of an n x n grid across the object's world box (at the centres of the cells of
+        its shadow's bounding rectangle) that meet where its medium can be (zscan.
+        RayCoefficients: each line keeps the perturbations whose support it pierces).  What an
+        exact shadow ray through the medium carries (its cost grows with it)."""
+        from . import zscan
+        d = np.asarray(direction, dtype=np.float64)
+        d = d / np.linalg.norm(d)
+        lo, hi = self.world_box()
+        if self.npert == 0 or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return float(self.npert)
+        e = np.eye(3)[np.argmin(np.abs(d))]
+        u = np.cross(d, e)
+        u /= np.linalg.norm(u)
+        v = np.cross(d, u)
+        r = 0.5 * float(np.linalg.norm(hi - lo))
+        c = 0.5 * (lo + hi)
+        uv = (qd.box_corners(lo, hi) - c) @ np.stack([u, v]).T
+        f = (np.arange(n) + 0.5) / n
+        a, b = np.meshgrid(uv[:, 0].min() + np.ptp(uv[:, 0]) * f, uv[:, 1].min() + np.ptp(uv[:, 1]) * f)
+        o = c + a.reshape(-1, 1) * u + b.reshape(-1, 1) * v - (r + 1.0) * d
+        big = np.full(len(o), 2.0 * r + 2.0)
+        rc = zscan.RayCoefficients(self, o, np.broadcast_to(d, o.shape).copy(), np.arange(self.npert),
+                                   t_lo=np.zeros(len(o)), t_hi=big)
+        meet = np.nonzero(rc.clip1 > np.maximum(rc.clip0, 0.0))[0]
+        if len(meet) == 0 or rc.amp is None:
+            return 0.0
+        return float(np.count_nonzero(rc.amp[meet], axis=1).mean())
+
     def _brick_lists(self):
         """For a grid of bricks over the object's box, the perturbations whose support meets
         each brick (so that F at a point costs only the perturbations near it)."""

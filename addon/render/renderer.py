@@ -75,6 +75,12 @@ PERT_STEP_DIV = 12.0            # camera steps: at most this fraction of the per
 #: puffs of their own (objects.puff_fraction; the benchmark's cloud of 1000 bulges, merged into
 #: one medium: 0.09): its steps are sized by the puffs' radius, its shadows take exact rays
 PUFF_FRACTION = 0.25
+#: an untextured medium whose soft band is thinner than a light-grid cell across takes exact
+#: shadow rays where lookups spread when its shadow rays would carry at most this many
+#: perturbations on average (objects.perturbations_per_chord toward the sun: 60 sharp lumps 11,
+#: the benchmark's 100 bulges 11, its 1000 bulges 32 -- whose exact rays would cost 1.9x its
+#: render at tolerance 0.01)
+SHARP_EXACT_PERTS = 24
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
@@ -250,6 +256,38 @@ def _texture_mean(obj):
 def _puffy(obj):
     """Whether an untextured volume is a cloud of puffs (PUFF_FRACTION of its perturbations)."""
     return obj.texture is None and obj.puff_fraction() >= PUFF_FRACTION
+
+
+def _sharp_shadows(obj, h_across, dirs):
+    """Whether an untextured soft-edged volume casts shadows sharper than the light grid resolves
+    and can afford exact shadow rays: its band thinner than a grid cell across (h_across) and
+    lines along every direction in dirs (toward the lights) carrying at most SHARP_EXACT_PERTS
+    perturbations on average (fewer perturbations than that: no need to count)."""
+    if obj.texture is not None or obj.edge <= 0:
+        return False
+    if obj.npert > SHARP_EXACT_PERTS and any(obj.perturbations_per_chord(d) > SHARP_EXACT_PERTS
+                                             for d in dirs):
+        return False
+    return obj.band_thickness() < h_across
+
+
+def _light_directions(lights, bounds):
+    """The directions the volumes' shadow rays run along (a sun's, a point light's from the
+    volumes' box centre, the occluded sky's straight up); none without volumes (bounds None)."""
+    if bounds is None:
+        return []
+    centre = 0.5 * (np.asarray(bounds[0], float) + np.asarray(bounds[1], float))
+    out = []
+    for li in lights:
+        if li["type"] == "sun":
+            out.append(np.asarray(li["direction"], dtype=np.float64))
+        elif li["type"] == "point":
+            d = np.asarray(li["position"], dtype=np.float64) - centre
+            if np.linalg.norm(d) > 0:
+                out.append(d)
+        elif li["type"] == "ambient" and li.get("occlusion"):
+            out.append(np.array([0.0, 0.0, 1.0]))
+    return out
 
 
 def _shadow_feature(volumes):
@@ -588,10 +626,20 @@ class _Renderer:
         # their tolerance of 0.03 on the grid alone, 1.66x / 1.78x / 1.80x at 0.01; 0.48x /
         # 0.52x / 0.47x and 0.35x / 0.47x / 0.50x so
         puffy = any(_puffy(o) for o in self.volumes)
+        # Likewise a medium whose soft band is thinner than a grid cell (lumps of sharp surface,
+        # bulges merged into one medium but few of them puffs): where one lump's shadow falls on
+        # another's lit face the grid reads light or shadow a cell off, a few pixels far too dark
+        # or bright (96 % of the squared error in a tenth of the pixels).  60 bulges of radius
+        # 0.4-0.6: 1.48x / 2.33x their tolerance of 0.03 / 0.01 on the grid alone, 0.73x / 0.70x
+        # so.  Where its shadow rays are cheap (_sharp_shadows): the cloud of 1000 bulges (as
+        # sharp, 47 perturbations a chord) would take 0.59 instead of 0.31 s at tolerance 0.01,
+        # within its tolerance either way over its sky (0.68x, 0.29x)
+        dirs = _light_directions(lights, self.rig.bounds)
+        sharp = bool(dirs) and any(_sharp_shadows(o, self.rig.h_across, dirs) for o in self.volumes)
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, self.st.tol * (
                 FINE_EXACT_SPREAD_TEXTURED if textured and not dense else FINE_EXACT_SPREAD))
-        if self.volumes and (dense or self.hard_edged or fine or puffy):
+        if self.volumes and (dense or self.hard_edged or fine or puffy or sharp):
             # a medium dense at the light grid's scale (a cell holds an optical depth of 1 or
             # more along the light, a textured one on average): its terminator and its
             # self-shadows' edges are sharper than the grid resolves, so the lookups the
