@@ -632,7 +632,7 @@ class _Renderer:
         # or bright (96 % of the squared error in a tenth of the pixels).  60 bulges of radius
         # 0.4-0.6: 1.48x / 2.33x their tolerance of 0.03 / 0.01 on the grid alone, 0.73x / 0.70x
         # so.  Where its shadow rays are cheap (_sharp_shadows): the cloud of 1000 bulges (as
-        # sharp, 47 perturbations a chord) would take 0.59 instead of 0.31 s at tolerance 0.01,
+        # sharp, 32 perturbations a chord) would take 0.59 instead of 0.31 s at tolerance 0.01,
         # within its tolerance either way over its sky (0.68x, 0.29x)
         dirs = _light_directions(lights, self.rig.bounds)
         sharp = bool(dirs) and any(_sharp_shadows(o, self.rig.h_across, dirs) for o in self.volumes)
