@@ -696,7 +696,7 @@ def test_a_cloud_of_separate_puffs_is_within_the_tolerance(tol):
     puffs' shadows' edges across a cell (no exact shadow rays above renderer.FINE_EXACT_TOL for
     a medium neither dense nor hard-edged), and the camera's steps were sized by the bulges'
     supports.  Now a cloud of puffs takes exact shadow rays where the lookups' columns spread
-    (renderer.PUFF_EXACT_SPREAD) and steps sized by the puffs' radius (objects.
+    (renderer._puffy) and steps sized by the puffs' radius (objects.
     perturbation_size), and where a step holds a band sharper than itself its light is taken
     within the medium's part (_Renderer._sharp_crossings): 0.43x / 0.60x / 0.54x / 0.37x /
     0.47x / 0.72x."""
@@ -730,6 +730,18 @@ def test_a_cloud_of_sharp_lumps_at_coarse_and_default_tolerances_is_within_it(to
     assert _bumpy_cloud_error(tol, **_LUMPS) <= tol
 
 
+def _compiled_sphere(R, perts, scale=1.0, edge=0.25):
+    """objects.CompiledObject of a sphere of radius R (density 1, soft edge edge) with the
+    perturbations perts, scaled by scale in the world."""
+    from fclouds.objects import compile_scene
+    cam = {"type": "perspective", "fov_y_deg": 40.0, "width": 4, "height": 4,
+           "matrix_world": look_at((0, -6, 0), (0, 0, 0))}
+    o = {"primitive": {"type": "ellipsoid", "radii": [R] * 3}, "perturbations": perts,
+         "matrix_world": np.diag([scale, scale, scale, 1.0]).tolist(),
+         "material": {"type": "volume", "density": 1.0, "edge": edge}}
+    return compile_scene(validate(make(cam, [o], []))).objects[0]
+
+
 def test_a_band_and_the_perturbations_a_shadow_ray_meets_are_measured():
     """objects.band_thickness and perturbations_per_chord against values worked out by hand.  A
     sphere of radius R, F = |x|^2 / R^2 - 1, edge w: in the band (R sqrt(1 - w) < |x| < R)
@@ -738,15 +750,7 @@ def test_a_band_and_the_perturbations_a_shadow_ray_meets_are_measured():
     centred on the x axis 1.5 apart, the core's sphere the middle one's: a line along x that
     meets any of them meets all (their supports are the same cylinder's cross-section), a
     line along y one; five bulges about one centre: all five."""
-    from fclouds.objects import compile_scene
-    cam = {"type": "perspective", "fov_y_deg": 40.0, "width": 4, "height": 4,
-           "matrix_world": look_at((0, -6, 0), (0, 0, 0))}
-
-    def obj(R, perts, scale=1.0, edge=0.25):
-        o = {"primitive": {"type": "ellipsoid", "radii": [R] * 3}, "perturbations": perts,
-             "matrix_world": np.diag([scale, scale, scale, 1.0]).tolist(),
-             "material": {"type": "volume", "density": 1.0, "edge": edge}}
-        return compile_scene(validate(make(cam, [o], []))).objects[0]
+    obj = _compiled_sphere
 
     for R, w, scale in [(1.0, 0.25, 1.0), (0.6, 0.1, 2.0)]:
         rho = R * ((1.0 + (1.0 - w) ** 1.5) / 2.0) ** (1.0 / 3.0)
@@ -768,14 +772,8 @@ def test_puffs_are_told_from_bulges_in_the_medium_and_faint_ones():
     core's quadric is q makes medium where q - a (1 - d^2 / r^2)^3 <= 0, i.e. within d = r
     sqrt(1 - (q / a)^(1/3)) of its centre; a bulge too faint to reach medium (a < q) and one
     inside the core's medium are no puffs, their size their support's."""
-    from fclouds.objects import compile_scene
-    cam = {"type": "perspective", "fov_y_deg": 40.0, "width": 4, "height": 4,
-           "matrix_world": look_at((0, -6, 0), (0, 0, 0))}
-
     def obj(perts):
-        o = {"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]}, "perturbations": perts,
-             "material": {"type": "volume", "density": 1.0, "edge": 0.1}}
-        return compile_scene(validate(make(cam, [o], []))).objects[0]
+        return _compiled_sphere(1.0, perts, edge=0.1)
 
     def bulge(c, r, a):
         return {"center": list(c), "radii": [r] * 3, "amplitude": -a}

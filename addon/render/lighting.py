@@ -33,7 +33,7 @@ import numpy as np
 
 from .errors import RenderCancelled
 from .indexing import ranges
-from .quadrics import box_corners, box_span, transform
+from .quadrics import box_corners, box_span, frame, transform
 
 __all__ = ["hg", "phase", "LightRig", "ramp_color", "grid_spacing", "MAX_G"]
 
@@ -102,18 +102,6 @@ def ramp_color(spec, t=None):
     if t is None:
         return c
     return np.broadcast_to(c, np.shape(t) + (3,)).copy()
-
-
-def _frame(w):
-    """Orthonormal (u, v, w) with w the given direction."""
-    w = np.asarray(w, dtype=np.float64)
-    w = w / np.linalg.norm(w)
-    e = np.zeros(3)
-    e[int(np.argmin(np.abs(w)))] = 1.0
-    u = np.cross(w, e)
-    u /= np.linalg.norm(u)
-    v = np.cross(w, u)
-    return u, v, w
 
 
 def _disk_rule(half_angle):
@@ -778,7 +766,7 @@ class DirectionalGrid(_Grid):
     def __init__(self, density, bounds, direction, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
                  fine_dtau=None, span=None, threads=1, occluder=None, share=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
-        self.u, self.v, self.w = _frame(direction)
+        self.u, self.v, self.w = frame(direction)
         R = np.stack([self.u, self.v, self.w])               # world -> frame
         c = box_corners(lo, hi) @ R.T
         cmin, cmax = c.min(0), c.max(0)
@@ -834,7 +822,7 @@ class PerspectiveGrid(_Grid):
                  occluder=None, share=None):
         lo, hi = (np.asarray(b, dtype=np.float64) for b in bounds)
         self.L = np.asarray(light, dtype=np.float64)
-        self.u, self.v, self.w = _frame(axis)
+        self.u, self.v, self.w = frame(axis)
         self.R = np.stack([self.u, self.v, self.w])
         d0, d1 = drange
         d0 = max(d0 - h_along, 0.0)
@@ -903,7 +891,7 @@ class _PointShadow:
         self.grids, self.faces = [], None
         dist = np.linalg.norm(centre)
         if dist > 0:
-            u, v, w = _frame(centre / dist)
+            u, v, w = frame(centre / dist)
             p = corners @ np.stack([u, v, w]).T
             if np.all(p[:, 2] > 0):
                 a, b = p[:, 0] / p[:, 2], p[:, 1] / p[:, 2]
@@ -1041,7 +1029,7 @@ class LightRig:
                     rule = [(0.0, 0.0, 1.0)]
                     if half * ext > 0.5 * self.h_across:
                         rule = _disk_rule(half)
-                    u, v, _ = _frame(d)
+                    u, v, _ = frame(d)
                     for r, phi, wgt in rule:
                         dd = d * math.cos(r) + math.sin(r) * (math.cos(phi) * u + math.sin(phi) * v)
                         # a soft sun's grids share the node budget

@@ -311,15 +311,10 @@ class CompiledObject:
         RayCoefficients: each line keeps the perturbations whose support it pierces).  What an
         exact shadow ray through the medium carries (its cost grows with it)."""
         from . import zscan
-        d = np.asarray(direction, dtype=np.float64)
-        d = d / np.linalg.norm(d)
         lo, hi = self.world_box()
         if self.npert == 0 or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
             return float(self.npert)
-        e = np.eye(3)[np.argmin(np.abs(d))]
-        u = np.cross(d, e)
-        u /= np.linalg.norm(u)
-        v = np.cross(d, u)
+        u, v, d = qd.frame(direction)
         r = 0.5 * float(np.linalg.norm(hi - lo))
         c = 0.5 * (lo + hi)
         uv = (qd.box_corners(lo, hi) - c) @ np.stack([u, v]).T

@@ -101,6 +101,19 @@ def gradient(coef, points):
     return 2.0 * points @ A + b
 
 
+def frame(w):
+    """Orthonormal (u, v, w) with w the given direction (normalised): u, v span the plane
+    across it (light grids' columns, the patches of parallel shadow rays)."""
+    w = np.asarray(w, dtype=np.float64)
+    w = w / np.linalg.norm(w)
+    e = np.zeros(3)
+    e[int(np.argmin(np.abs(w)))] = 1.0
+    u = np.cross(w, e)
+    u /= np.linalg.norm(u)
+    v = np.cross(w, u)
+    return u, v, w
+
+
 def ray_features(p0, d):
     """What ray_coefficients multiplies the quadrics' coefficients by, for rays p0 + u d (n, 3):
     (f2 (6, n), f1 (6, n), f0 (10, n), d (3, n)); computed once for several sets of quadrics."""

@@ -917,17 +917,13 @@ def _line_coefficients(obj, origins, dirs, dist):
     whose support may meet them."""
     n = len(origins)
     t_lo, t_hi = np.zeros(n), np.asarray(dist, dtype=np.float64)
-    cells = min(LINE_PRUNE_CELLS, max(1, int(math.sqrt(n / LINE_PRUNE_LINES))))
     if obj.npert < LINE_PRUNE_MIN or n < 2 or np.any(np.ptp(dirs, axis=0) > 0):
         return RayCoefficients(obj, origins, dirs, np.arange(obj.npert), t_lo=t_lo, t_hi=t_hi)
+    cells = min(LINE_PRUNE_CELLS, max(1, int(math.sqrt(n / LINE_PRUNE_LINES))))
     Minv = obj.Minv
     oo = qd.transform(origins, Minv[:3, :3], Minv[:3, 3])
     do = qd.transform(np.asarray(dirs[:1], dtype=np.float64), Minv[:3, :3])[0]
-    e = np.eye(3)[np.argmin(np.abs(do))]
-    u = np.cross(do, e)
-    u /= np.linalg.norm(u)
-    v = np.cross(do, u)
-    v /= np.linalg.norm(v)
+    u, v, _ = qd.frame(do)
     P = np.stack([u, v, do / float(do @ do)])        # across (2) and t along the direction
     ruv = oo @ P.T                                   # (n, 3): across, and t of the origin
     slo, shi, bounded = obj._support_boxes()
