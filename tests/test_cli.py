@@ -104,6 +104,8 @@ def test_worker_processes_from_the_command_line(tmp_path):
         r = run("render", scene, "-o", out, "--threads", "2", "--parallel", mode, "--stats")
         assert r.returncode == 0, r.stderr
         assert f"2 {mode}" in r.stdout
+        assert "time: setup" in r.stdout                  # where the time went
+        assert ("worker 1: setup" in r.stdout) == (mode == "processes")
         outs[mode] = image_io.read_exr(out)
     assert outs["threads"]["A"].max() > 0.5
     for ch in "RGBAZ":

@@ -61,6 +61,30 @@ def test_worker_processes_make_the_threads_image(spp):
     assert seen == sorted(seen) and seen[-1] == 1.0
 
 
+def test_a_render_says_where_its_time_went():
+    """stats["phase_seconds"]: in threads the setup (scene compiled, brightness checked, its
+    pre-pass), the cells and the batches, one after another within the render's time (the light
+    grids build beside them: light_build_seconds); in worker processes this process's setup and
+    the workers' time, and each worker's own phases (worker_phase_seconds: its setup, light
+    grids with their trades, cells, batches, one after another) within the workers' time."""
+    a = render_scene(cloud_scene("threads"))
+    ph = a.stats["phase_seconds"]
+    assert set(ph) == {"setup", "cells", "batches"}
+    assert min(ph.values()) > 0 and sum(ph.values()) <= a.stats["seconds"]
+    assert 0 < a.stats["light_build_seconds"] <= a.stats["seconds"]
+    for _ in range(2):                  # the first starts the workers (in the workers' time)
+        b = render_scene(cloud_scene("processes"))
+        ph = b.stats["phase_seconds"]
+        assert set(ph) == {"setup", "workers"}
+        assert min(ph.values()) > 0 and sum(ph.values()) <= b.stats["seconds"]
+        ws = b.stats["worker_phase_seconds"]
+        assert len(ws) == 2
+        for w in ws:
+            assert set(w) == {"setup", "light", "cells", "batches", "cpu"}
+            assert min(w.values()) > 0
+            assert w["setup"] + w["light"] + w["cells"] + w["batches"] <= ph["workers"]
+
+
 def test_cancel_stops_the_workers_and_the_next_render_works():
     calls = []
 

@@ -84,6 +84,16 @@ def cmd_render(args):
               f"rays {s['rays']}, samples {s['samples']}, "
               f"cells visited {s['cells_visited']}, culled {s['cells_culled']}, "
               f"leaves {s['leaves']}")
+        ph = s.get("phase_seconds") or {}
+        if ph:
+            # where the time went (renderer.render_scene; in threads the light grids build
+            # beside the cells and batches)
+            light = f", light grids {s['light_build_seconds']:.3f} s beside them" \
+                if "light_build_seconds" in s and "light" not in ph and "workers" not in ph else ""
+            print("  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in ph.items()) + light)
+        for k, w in enumerate(s.get("worker_phase_seconds") or []):
+            if w:
+                print(f"  worker {k}: " + ", ".join(f"{name} {v:.3f} s" for name, v in w.items()))
         if s.get("tolerance_used", s.get("tolerance")) != s.get("tolerance"):
             print(f"  tolerance {s['tolerance']:g} held against a dim image (brightness "
                   f"{s['brightness_q']:.2f}): rendered at {s['tolerance_used']:.3g}")

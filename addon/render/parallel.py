@@ -216,6 +216,7 @@ class _Pool:
             raise RuntimeError(f"render worker {k} is gone ({e}): {self._tail(k)}") from e
         pending = set(range(self.n))
         parts, error, cancelled, done, nbs, shown = [], None, False, 0, {}, 0.0
+        phases = {}                    # each worker's phase_seconds (renderer.run_shard)
         rounds = {}                    # light-grid parts by exchange round, until all are in
         try:
             while pending:
@@ -264,6 +265,7 @@ class _Pool:
                 pending.discard(k)
                 if kind == "done":
                     parts.append(msg[3])
+                    phases[k] = msg[3].pop("phase_seconds", None)
                 elif kind == "error" and error is None:
                     error = msg[3]
                     self._cancel(jid)          # the others stop too
@@ -283,6 +285,7 @@ class _Pool:
         if stats.pop("share_of_cells", False):
             for key in CELL_COUNTERS:
                 stats[key] = sum(p.get(key, 0) for p in parts)
+        stats["worker_phase_seconds"] = [phases.get(k) for k in range(self.n)]
         return stats
 
     def close(self):

@@ -698,11 +698,16 @@ class _Renderer:
         try:
             # the light grids are built while the cells are subdivided and the first rays start
             # (a batch waits for them where it first needs light: _light_rig)
+            t0 = time.perf_counter()
             if rig_pool is not None:
                 self._rig_job = rig_pool.submit(self._build_rig)
             self._plan(self._subdivide(), self.threads if self.threads > 1 else 1)
+            t1 = time.perf_counter()
             out = _Output(self.st, self.camera)
             self._run_batches(out)
+            # (the light grids' build, beside the cells and batches: light_build_seconds)
+            self._stats["phase_seconds"] = {"setup": t0 - self.t_start, "cells": t1 - t0,
+                                            "batches": time.perf_counter() - t1}
             return self.finish(out)
         except BaseException:
             self._stop.set()            # the grids stop at their next poll
@@ -718,15 +723,23 @@ class _Renderer:
         order: the columns of its n-th of each grid's samples, trading them with the others;
         without, all of each grid), then the cells of its tiles alone (subdivision.py's share) and
         batches of its tiles; emit(bi, nb, result) for each.  Returns the render's counters
-        other than the batches' own."""
+        other than the batches' own, with where its time went (phase_seconds: its setup -- the
+        scene compiled --, the light grids' build with the trades, its cells, its batches, one
+        after the other; cpu: its process's CPU time over them)."""
+        t0, c0 = time.perf_counter(), time.process_time()
         if self._rig_args is not None:
             self._build_rig(None if exchange is None else (k, n, exchange))
             self._rig_job = Future()           # built: _light_rig finds it done
             self._rig_job.set_result(None)
+        t1 = time.perf_counter()
         self._plan(self._subdivide(share=(k, n)), 1, share=(k, n))
+        t2 = time.perf_counter()
         for bi in range(self.nb):
             emit(bi, self.nb, self._batch(bi))
+        t3 = time.perf_counter()
         stats = {key: v for key, v in self._stats.items() if key not in BATCH_COUNTERS}
+        stats["phase_seconds"] = {"setup": t0 - self.t_start, "light": t1 - t0, "cells": t2 - t1,
+                                  "batches": t3 - t2, "cpu": time.process_time() - c0}
         stats["share_of_cells"] = True           # its counts of cells are its share's
         if self._rig_job is not None:
             stats.update(self.rig.stats)
@@ -1948,8 +1961,13 @@ def render_scene(scene, base_dir=None, progress=None, cancel=None, width=None, h
                     out.append(_Output(r.st, r.camera))
                 out[0].gather(res, r._stats)
             args = (scene, base_dir, width, height, occluder_depth)
+            t0 = time.perf_counter()
             stats = parallel.render(r, args, gather)
             if stats is not None:
+                # this process's part: its setup (the scene compiled, the brightness checked,
+                # a pre-pass if one ran), then the workers' (worker_phase_seconds: each one's)
+                stats["phase_seconds"] = {"setup": t0 - r.t_start,
+                                          "workers": time.perf_counter() - t0}
                 return r.finish(out[0] if out else _Output(r.st, r.camera), stats,
                                 mode="processes")
         return r.run()
