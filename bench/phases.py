@@ -16,12 +16,10 @@ import statistics
 import sys
 from pathlib import Path
 
-HERE = Path(__file__).resolve().parent
-sys.path.insert(0, str(HERE))
-sys.path.insert(0, str(HERE.parent / "addon"))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import scenes  # noqa: E402
-from render import renderer  # noqa: E402
+from fclouds import render_scene  # noqa: E402
 
 
 def main(argv=None):
@@ -43,10 +41,10 @@ def main(argv=None):
     else:
         sc = scenes.SCENES[a.scene](*a.res, **kw)
     for _ in range(a.warmup):
-        renderer.render_scene(sc, base_dir=scenes.BASE_DIR)
+        render_scene(sc, base_dir=scenes.BASE_DIR)
     rows = []
     for _ in range(a.runs):
-        rows.append(renderer.render_scene(sc, base_dir=scenes.BASE_DIR).stats)
+        rows.append(render_scene(sc, base_dir=scenes.BASE_DIR).stats)
 
     def med(values):
         return 1e3 * statistics.median(values)
