@@ -598,10 +598,10 @@ def test_a_textured_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol)
 _BUMPY = dict(sun=(0.8, 0.35, -0.5), E=3.0, amb=0.2, albedo=0.9)
 
 
-def _bumpy_cloud(tol, n=60, radii=(0.18, 0.3), lift=None):
+def _bumpy_cloud(tol, n=60, radii=(0.18, 0.3), lift=None, px=32):
     """A small core (0.5 x 0.4 x 0.3) and n bulges of radius radii[0]-radii[1] through
-    2 x 1.6 x 1.2 (sigma 4, soft edge 0.25), lit from the side by a sun and a sky, 32 x 32
-    pixels.  The bulges' amplitude: -2 (those near the core bend its surface, the others are
+    2 x 1.6 x 1.2 (sigma 4, soft edge 0.25), lit from the side by a sun and a sky, px x px
+    pixels over black.  The bulges' amplitude: -2 (those near the core bend its surface, the others are
     faint), or with lift -(q_c + lift), q_c the core's quadric at the bulge's centre where it is
     outside the core (each bulge lifts F there to -lift: a puff of its own where it stands
     apart, as in the benchmark's cloud of 1000 bulges)."""
@@ -611,7 +611,7 @@ def _bumpy_cloud(tol, n=60, radii=(0.18, 0.3), lift=None):
     r = rng.uniform(radii[0], radii[1], n)
     amp = np.full(n, 2.0) if lift is None else \
         np.maximum(np.sum((c / np.array([0.5, 0.4, 0.3])) ** 2, axis=1) - 1.0, 0.0) + lift
-    cam = {"type": "perspective", "fov_y_deg": 36.0, "width": 32, "height": 32,
+    cam = {"type": "perspective", "fov_y_deg": 36.0, "width": px, "height": px,
            "matrix_world": look_at((0.6, -4.0, 0.8), (0, 0, 0)), "near": 0.1, "far": 100.0}
     obj = {"primitive": {"type": "ellipsoid", "radii": [0.5, 0.4, 0.3]},
            "perturbations": [{"center": c[i].tolist(), "radii": [float(r[i])] * 3,
@@ -626,12 +626,12 @@ def _bumpy_cloud(tol, n=60, radii=(0.18, 0.3), lift=None):
 
 
 @functools.lru_cache(maxsize=None)
-def _bumpy_cloud_truth(**cloud):
+def _bumpy_cloud_truth(h=0.001, **cloud):
     """Radiance per pixel of _bumpy_cloud(**cloud): midpoint steps h along each camera ray
     through the object's box, the density from the test's own F (reference.sigma_world), each
     sample's sun by the optical depth of its shadow ray in 64 steps (zscan.line_optical_depth,
     itself held to brute force by tests/test_zscan.py; 2.7e-6 rms in transmittance on a cloud of
-    1000 such bulges), Richardson-extrapolated from h = 0.002 and 0.001 (those two differ by
+    1000 such bulges), Richardson-extrapolated from 2h and h (h = 0.001: those two differ by
     9e-5 of the mean, the extrapolation from them by 3e-5 from h = 0.001; for the puffs of
     radius 0.25-0.4 by 1.0e-4 and 3.3e-5)."""
     from reference import sigma_world
@@ -658,15 +658,17 @@ def _bumpy_cloud_truth(**cloud):
             rad[live] += np.exp(-tau[live]) * -np.expm1(-sg * h) * _BUMPY["albedo"] * S
             tau[live] += sg * h
         return rad
-    return (4.0 * radiance(0.001) - radiance(0.002)) / 3.0
+    return (4.0 * radiance(h) - radiance(2.0 * h)) / 3.0
 
 
-def _bumpy_cloud_error(tol, **cloud):
-    """The render of _bumpy_cloud(tol, **cloud) against _bumpy_cloud_truth: RGB, RMSE over the
-    mean (the truth checked to hold a cloud first)."""
+def _bumpy_cloud_error(tol, h=0.001, stats=None, **cloud):
+    """The render of _bumpy_cloud(tol, **cloud) against _bumpy_cloud_truth (its step h): RGB,
+    RMSE over the mean (the truth checked to hold a cloud first); stats (a dict): the render's."""
     res = render_scene(_bumpy_cloud(tol, **cloud))
-    truth = _bumpy_cloud_truth(**cloud)
-    assert truth.max() > 0.2 and (truth > 0).sum() > 150
+    truth = _bumpy_cloud_truth(h, **cloud)
+    assert truth.max() > 0.2 and (truth > 0).sum() > 0.15 * truth.size
+    if stats is not None:
+        stats.update(res.stats)
     return np.sqrt(np.mean((rgb_of(res) - truth[:, None]) ** 2)) / truth.mean()
 
 
@@ -728,6 +730,29 @@ def test_a_cloud_of_sharp_lumps_at_coarse_and_default_tolerances_is_within_it(to
     perturbations (renderer._sharp_shadows), now takes exact shadow rays where its lookups'
     columns spread: 0.73x / 0.70x."""
     assert _bumpy_cloud_error(tol, **_LUMPS) <= tol
+
+
+_MANY_LUMPS = dict(n=400, radii=(0.25, 0.4), lift=1.5, px=24)
+
+
+@pytest.mark.parametrize("tol", [0.03, 0.01])
+def test_a_dim_image_of_many_sharp_lumps_is_within_the_tolerance(tol):
+    """400 bulges of radius 0.25-0.4 merge into lumps of sharp surface (their band 0.004 across
+    against light-grid cells of 0.058) whose shadow rays would carry 36 perturbations each, more
+    than renderer.SHARP_EXACT_PERTS: over a sky they keep the grid (as the benchmark's cloud of
+    1000 bulges does, within its tolerance there).  Over black (Q 2.6: the tolerance held at
+    0.0212 / 0.00707) the grid's error weighs Q times more against the image's mean: 1.02x /
+    1.39x the tolerances on the grid alone.  A dim image's sharp media now take exact shadow
+    rays where their lookups spread, whatever they cost: 0.48x / 0.66x.  Truth:
+    _bumpy_cloud_truth from h = 0.002 (from 0.001 it differs by 2.8e-4 of the mean)."""
+    st = {}
+    assert _bumpy_cloud_error(tol, 0.002, stats=st, **_MANY_LUMPS) <= tol
+    assert st["brightness_q"] > 2.0 and st["exact_shadow_rays"] > 0
+    # over a sky (an image bright enough for its tolerance) the cloud keeps the grid
+    bright = _bumpy_cloud(tol, **_MANY_LUMPS)
+    bright["background"] = [0.5, 0.6, 0.8]
+    res = render_scene(bright)
+    assert res.stats["tolerance_used"] == tol and res.stats.get("exact_shadow_rays", 0) == 0
 
 
 def _compiled_sphere(R, perts, scale=1.0, edge=0.25):

@@ -84,6 +84,9 @@ SHARP_EXACT_PERTS = 24
 ENTRY_SUBSAMPLES = 4            # light samples in the step a hard-edged medium is entered in
 ENTRY_MIN_TAU = 0.05            # ... where that step's inside part holds this optical depth
 TAU_STEP_GROWTH = 2.5           # tau_step's growth from tolerance 0.003 to 0.01 (_Settings)
+#: the render setting (private: set by render_scene, never in a scene file) that holds the
+#: brightness Q of a dim image whose tolerance it holds (_for_brightness, _Settings.dim)
+HELD_Q = "_held_brightness_q"
 SHADOW_EDGE_SUBSTEPS = 16       # light samples across a step a hard shadow's edge crosses
 
 
@@ -133,6 +136,9 @@ class _Settings:
         self.multiple_scattering = r.get("multiple_scattering")
         self.parallel = r.get("parallel", "auto")
         self.adaptive_pixels = bool(r.get("adaptive_pixels", True))
+        # the tolerance was held against a dim image (render_scene's pre-pass measured its
+        # brightness Q above brightness.Q_MAX: _for_brightness sets this private setting)
+        self.dim = r.get(HELD_Q) is not None
         self.background = np.asarray(scene.get("background", [0, 0, 0]), dtype=np.float64)
         self.film_transparent = bool(scene.get("film_transparent", False))
         lights = scene.get("lights", []) or []
@@ -258,15 +264,16 @@ def _puffy(obj):
     return obj.texture is None and obj.puff_fraction() >= PUFF_FRACTION
 
 
-def _sharp_shadows(obj, h_across, dirs):
+def _sharp_shadows(obj, h_across, dirs, costly=False):
     """Whether an untextured soft-edged volume casts shadows sharper than the light grid resolves
     and can afford exact shadow rays: its band thinner than a grid cell across (h_across) and
     lines along every direction in dirs (toward the lights) carrying at most SHARP_EXACT_PERTS
-    perturbations on average (fewer perturbations than that: no need to count)."""
+    perturbations on average (fewer perturbations than that: no need to count), however many
+    with costly."""
     if obj.texture is not None or obj.edge <= 0:
         return False
-    if obj.npert > SHARP_EXACT_PERTS and any(obj.perturbations_per_chord(d) > SHARP_EXACT_PERTS
-                                             for d in dirs):
+    if not costly and obj.npert > SHARP_EXACT_PERTS and any(
+            obj.perturbations_per_chord(d) > SHARP_EXACT_PERTS for d in dirs):
         return False
     return obj.band_thickness() < h_across
 
@@ -633,9 +640,15 @@ class _Renderer:
         # 0.4-0.6: 1.48x / 2.33x their tolerance of 0.03 / 0.01 on the grid alone, 0.73x / 0.70x
         # so.  Where its shadow rays are cheap (_sharp_shadows): the cloud of 1000 bulges (as
         # sharp, 32 perturbations a chord) would take 0.59 instead of 0.31 s at tolerance 0.01,
-        # within its tolerance either way over its sky (0.68x, 0.29x)
+        # within its tolerance either way over its sky (0.68x, 0.29x).  Not over black: in a
+        # dim image (the tolerance held against its brightness) the grid's error weighs Q times
+        # more against the image's mean, and the finer tolerance the image is rendered at does
+        # not refine the grid enough (the cloud of 1000 bulges over black at tolerance 0.01,
+        # held at 0.006: 2.10 % on the grid, 0.84 % with exact rays, 0.51 -> 0.86 s; at 0.03
+        # 4.55 -> 2.60 %, 0.42 -> 0.57 s): there a sharp medium takes them whatever they cost
         dirs = _light_directions(lights, self.rig.bounds)
-        sharp = bool(dirs) and any(_sharp_shadows(o, self.rig.h_across, dirs) for o in self.volumes)
+        sharp = bool(dirs) and any(_sharp_shadows(o, self.rig.h_across, dirs, costly=self.st.dim)
+                                   for o in self.volumes)
         if fine:
             self.rig.exact_spread = min(self.rig.exact_spread, self.st.tol * (
                 FINE_EXACT_SPREAD_TEXTURED if textured and not dense else FINE_EXACT_SPREAD))
@@ -2005,7 +2018,7 @@ def _for_brightness(r, scene, base_dir, cancel, occluder_depth):
         return scene, info
     used = max(tol * s, 1e-6)
     info["tolerance_used"] = used
-    return _with_render(scene, tolerance=used), info
+    return _with_render(scene, tolerance=used, **{HELD_Q: q}), info
 
 
 def _tolerance_info(tol):
