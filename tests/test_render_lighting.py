@@ -601,10 +601,10 @@ _BUMPY = dict(sun=(0.8, 0.35, -0.5), E=3.0, amb=0.2, albedo=0.9)
 def _bumpy_cloud(tol, n=60, radii=(0.18, 0.3), lift=None, px=32):
     """A small core (0.5 x 0.4 x 0.3) and n bulges of radius radii[0]-radii[1] through
     2 x 1.6 x 1.2 (sigma 4, soft edge 0.25), lit from the side by a sun and a sky, px x px
-    pixels over black.  The bulges' amplitude: -2 (those near the core bend its surface, the others are
-    faint), or with lift -(q_c + lift), q_c the core's quadric at the bulge's centre where it is
-    outside the core (each bulge lifts F there to -lift: a puff of its own where it stands
-    apart, as in the benchmark's cloud of 1000 bulges)."""
+    pixels over black.  The bulges' amplitude: -2 (those near the core bend its surface, the
+    others are faint), or with lift -(q_c + lift), q_c the core's quadric at the bulge's centre
+    where it is outside the core (each bulge lifts F there to -lift: a puff of its own where it
+    stands apart, as in the benchmark's cloud of 1000 bulges)."""
     rng = np.random.default_rng(11)
     c = rng.uniform(-1, 1, (4 * n, 3))
     c = c[np.sum(c * c, axis=1) <= 1.0][:n] * np.array([1.0, 0.8, 0.6])

@@ -644,8 +644,9 @@ class _Renderer:
         # dim image (the tolerance held against its brightness) the grid's error weighs Q times
         # more against the image's mean, and the finer tolerance the image is rendered at does
         # not refine the grid enough (the cloud of 1000 bulges over black at tolerance 0.01,
-        # held at 0.006: 2.10 % on the grid, 0.84 % with exact rays, 0.51 -> 0.86 s; at 0.03
-        # 4.55 -> 2.60 %, 0.42 -> 0.57 s): there a sharp medium takes them whatever they cost
+        # held at 0.006: 2.10 % on the grid, 0.84 % with exact rays, 0.51 -> 0.93 s; at 0.03
+        # 4.55 -> 2.60 %, 0.42 -> 0.67 s; bench/dim_images.py): there a sharp medium takes them
+        # whatever they cost
         dirs = _light_directions(lights, self.rig.bounds)
         sharp = bool(dirs) and any(_sharp_shadows(o, self.rig.h_across, dirs, costly=self.st.dim)
                                    for o in self.volumes)
