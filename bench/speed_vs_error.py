@@ -553,7 +553,9 @@ def write_report(data, a, cfg, suffix):
     L.append("**Error** = RMSE over all pixels and the four channels of the linear premultiplied RGBA image, "
              "divided by the mean of the reference's RGB (the quantity `render.tolerance` is meant to bound, "
              "docs/scene-format.md). **Time** = wall time of `render_scene` (everything: compile, light grids, "
-             f"subdivision, march), median of {cfg['runs']} runs (1 run when the first exceeds {cfg['slow']:g} s, up to {FAST_RUNS} where they take under {FAST_BUDGET:g} s); "
+             f"subdivision, march), median of {cfg['runs']} runs (1 run when the first exceeds {cfg['slow']:g} s, up to {FAST_RUNS} where they take under {FAST_BUDGET:g} s; "
+             "every render after a scene's first reuses what that one worked out about its clouds -- noise textures, "
+             "the objects' bands, bricks and chord counts --, as any re-render of the same clouds does); "
              f"the renderer's runs with `render.parallel` = {data['cfg'].get('parallel', 'auto')} "
              f"({os.cpu_count()} workers), the naive baseline in one thread.\n")
     L.append(f"**Reference** = our renderer at tolerance {cfg['ref_tol']:g}, max_step {cfg['ref_max_step']}, "

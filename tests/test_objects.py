@@ -97,3 +97,53 @@ def test_medium_span_holds_every_point_inside():
                       & (tt[inside] <= np.repeat(hi, inside.sum(1))))
         # and it is not just the whole line
         assert np.all(np.isfinite(lo[inside.any(axis=1)]))
+
+
+def test_what_an_object_works_out_is_kept_for_its_definition_alone():
+    """objects._MEMO: the support boxes, features, band, bricks and chord counts an object works
+    out are shared by every compile of the same definition (the next render of the same clouds
+    does not work them out again) and by none of a changed one -- a perturbation's amplitude,
+    the object's matrix, its soft edge --, each freshly computed equal to what a cold memo gives;
+    shared arrays are read-only."""
+    from fclouds import objects
+
+    def spec(amp0=-1.5, edge=0.2, shift=0.0):
+        perts = _perts(60)
+        perts[0] = dict(perts[0], amplitude=amp0)
+        return {"format": "functional-clouds", "version": 1,
+                "camera": {"type": "perspective", "fov_y_deg": 40, "width": 8, "height": 8,
+                           "matrix_world": [[1, 0, 0, 0], [0, 0, -1, -5], [0, 1, 0, 0],
+                                            [0, 0, 0, 1]]},
+                "objects": [{"primitive": {"type": "ellipsoid", "radii": [1.0, 0.8, 0.6]},
+                             "perturbations": perts,
+                             "matrix_world": [[1, 0, 0, shift], [0, 1, 0, 0], [0, 0, 1, 0],
+                                              [0, 0, 0, 1]],
+                             "material": {"type": "volume", "density": 1.0, "edge": edge}}]}
+
+    def analyses(o):
+        return (o._support_boxes(), o._bulge_features(), o.band_thickness(),
+                o.perturbations_per_chord((0.3, 0.2, -1.0)), o._brick_lists())
+
+    def same(a, b):
+        if isinstance(a, (tuple, list)):
+            return len(a) == len(b) and all(same(x, y) for x, y in zip(a, b))
+        return np.array_equal(a, b)
+
+    objects.clear_memo()
+    base = sc.validate(spec())
+    a = compile_scene(base).objects[0]
+    first = analyses(a)
+    b = compile_scene(base).objects[0]
+    assert b._memo is a._memo and same(analyses(b), first)
+    slo = b._support_boxes()[0]
+    assert not slo.flags.writeable
+    for changed in (spec(amp0=-1.4), spec(edge=0.25), spec(shift=0.5)):
+        c = compile_scene(sc.validate(changed)).objects[0]
+        assert c._memo is not a._memo and ("band", 8192) not in c._memo
+        got = analyses(c)
+        objects.clear_memo()
+        cold = analyses(compile_scene(sc.validate(changed)).objects[0])
+        assert same(got, cold)
+    # and what the changed ones worked out is theirs: the first definition's is as it was
+    objects.clear_memo()
+    assert same(analyses(compile_scene(base).objects[0]), first)

@@ -85,6 +85,20 @@ def test_a_render_says_where_its_time_went():
             assert w["setup"] + w["light"] + w["cells"] + w["batches"] <= ph["workers"]
 
 
+def test_what_objects_worked_out_last_render_leaves_the_image_as_it_was():
+    """objects._MEMO keeps what a cloud's compile worked out (its bands, bricks, chords) for its
+    next render, in this process and in each worker: the second render of a scene is the
+    first's image, bit for bit, in threads and in fresh workers alike."""
+    from fclouds import objects
+    for mode in ("threads", "processes"):
+        objects.clear_memo()
+        a = render_scene(cloud_scene(mode))
+        b = render_scene(cloud_scene(mode))
+        assert a.rgba[..., 3].max() > 0.5
+        for name in ("rgba", "depth", "transmittance"):
+            assert np.array_equal(getattr(a, name), getattr(b, name)), (mode, name)
+
+
 def test_cancel_stops_the_workers_and_the_next_render_works():
     calls = []
 

@@ -9,7 +9,10 @@ support).  Its extinction is sigma(X) = sigma0 * s(F(X)) * tau(X), s = 1 inside 
 w = 0 and clamp(-F/w, 0, 1) otherwise, tau = 1, t(X) or 1 - t(X) for the texture value t.
 """
 
+import hashlib
 import math
+import threading
+from collections import OrderedDict
 
 import numpy as np
 
@@ -17,6 +20,53 @@ from . import quadrics as qd
 from .errors import SceneError
 
 BIG = 1e30
+
+#: what CompiledObject works out about its shape once asked (its perturbations' support boxes,
+#: their features, its band, its bricks' lists, the perturbations its chords meet), kept between
+#: renders for the objects last compiled, by their definition (_definition_key): a render of the
+#: same clouds -- the next viewport pass, the next frame of a camera move, the benchmark's runs --
+#: compiles them anew but does not work these out again (the cloud of 1000 bulges' bricks alone
+#: took 29 ms a render, in each worker).  Read-only arrays: nothing changes them in place
+_MEMO = OrderedDict()
+_MEMO_SIZE = 32
+_memo_lock = threading.Lock()
+
+
+def _definition_key(kind, edge, M, coef, pcoef, amp, bounds):
+    """A digest of everything an object's shape and band follow from."""
+    h = hashlib.blake2b(digest_size=20)
+    h.update(f"{kind}|{edge!r}|{len(amp)}|{bounds is None}".encode())
+    for a in (M, coef, pcoef, amp) + (() if bounds is None else tuple(bounds)):
+        h.update(np.ascontiguousarray(a, dtype=np.float64).tobytes())
+    return h.digest()
+
+
+def _memo_for(key):
+    """The shared dict of results for an object definition (made empty when new; the oldest
+    definitions dropped beyond _MEMO_SIZE)."""
+    with _memo_lock:
+        m = _MEMO.get(key)
+        if m is None:
+            m = _MEMO[key] = {}
+            while len(_MEMO) > _MEMO_SIZE:
+                _MEMO.popitem(last=False)
+        else:
+            _MEMO.move_to_end(key)
+        return m
+
+
+def _frozen(*arrays):
+    """The arrays made read-only (shared between compiled objects and threads)."""
+    for a in arrays:
+        if isinstance(a, np.ndarray):
+            a.flags.writeable = False
+    return arrays
+
+
+def clear_memo():
+    """Forget every object definition's results (tests; memory)."""
+    with _memo_lock:
+        _MEMO.clear()
 
 
 def primitive_coef(prim):
@@ -146,6 +196,10 @@ class CompiledObject:
         self.pforms = qd.PrincipalForms(self.pcoef) if self.npert else None
         b = spec.get("bounds")
         self.bounds = None if b is None else (np.asarray(b["min"], float), np.asarray(b["max"], float))
+        mat = spec["material"]
+        self._memo = _memo_for(_definition_key(
+            mat["type"], float(mat.get("edge", 0.0)) if mat["type"] == "volume" else 0.0,
+            self.M, self.coef, self.pcoef, self.amp, self.bounds))
 
         # object-space box that contains {F <= 0}: dents only shrink the base's inside,
         # bulges (f < 0) can add their support
@@ -177,7 +231,6 @@ class CompiledObject:
         self.box = box
         self.box_empty = bool(np.any(box[0] > box[1]))
 
-        mat = spec["material"]
         self.kind = mat["type"]
         self.texture = None
         self.inverse = False
@@ -217,9 +270,10 @@ class CompiledObject:
     def _support_boxes(self):
         """Object-space boxes of the perturbations' supports (Q_i > 0) and whether each is
         bounded; unbounded ones span everything, empty ones nothing (lo = inf, hi = -inf)."""
-        if not hasattr(self, "_sboxes"):
-            self._sboxes = quadric_boxes(-self.pcoef)
-        return self._sboxes
+        m = self._memo
+        if "sboxes" not in m:
+            m["sboxes"] = _frozen(*quadric_boxes(-self.pcoef))
+        return m["sboxes"]
 
     def _bulge_features(self):
         """(sizes, puffs) of the perturbations with a bounded, non-empty support (object space):
@@ -230,7 +284,8 @@ class CompiledObject:
         centre's value, F <= 0 where (Q / Q_c)^3 >= 1 + F_c / a, i.e. within s w of the centre,
         s = sqrt(1 - (1 + F_c / a)^(1/3)).  Bulges that overlap into one medium (F_c far below
         -a) keep their support's size, so do dents and bulges that reach no medium (F_c >= 0)."""
-        if not hasattr(self, "_bfeat"):
+        m = self._memo
+        if "bfeat" not in m:
             slo, shi, bounded = self._support_boxes()
             ok = np.nonzero(bounded & np.all(shi >= slo, axis=1))[0]
             w = 0.5 * (shi - slo)[ok].min(axis=1) if len(ok) else np.zeros(0)
@@ -249,8 +304,8 @@ class CompiledObject:
                     ss = np.sqrt(np.clip(1.0 - np.cbrt(1.0 + fc / a), 0.0, 1.0))
                 s[bul[own]] = ss[own]
                 puff[bul[own]] = True
-            self._bfeat = (w * s, puff)
-        return self._bfeat
+            m["bfeat"] = _frozen(w * s, puff)
+        return m["bfeat"]
 
     def _F_direct(self, p):
         """F at points p (n, 3) summing every perturbation, in chunks of points: F's way with
@@ -289,20 +344,22 @@ class CompiledObject:
         points spread over the object's box (a fixed sequence: the same every render).  0 when
         the medium is there but no point falls in its band (far thinner than the box / n^(1/3));
         inf for a hard edge, an unbounded box or no medium at those points."""
-        if not hasattr(self, "_band"):
+        m = self._memo
+        if ("band", n) not in m:
             lo, hi = self.box
-            self._band = math.inf
+            band_w = math.inf
             if self.edge > 0 and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
                 p = lo + (hi - lo) * np.random.default_rng(12345).random((n, 3))
                 Fv = self.F(p)
                 band = np.nonzero((Fv < 0) & (Fv > -self.edge))[0]
                 if len(band) >= 16:
                     gw = self.gradient(p[band]) @ self.Minv[:3, :3]
-                    self._band = float(np.median(self.edge / np.maximum(
+                    band_w = float(np.median(self.edge / np.maximum(
                         np.linalg.norm(gw, axis=1), 1e-300)))
                 elif np.any(Fv < 0):
-                    self._band = 0.0
-        return self._band
+                    band_w = 0.0
+            m["band", n] = band_w
+        return m["band", n]
 
     def perturbations_per_chord(self, direction, n=8):
         """How many perturbations a line along direction (world) meets on average, over the
@@ -310,6 +367,12 @@ class CompiledObject:
         its shadow's bounding rectangle) that meet where its medium can be (zscan.
         RayCoefficients: each line keeps the perturbations whose support it pierces).  What an
         exact shadow ray through the medium carries (its cost grows with it)."""
+        key = ("chord", np.asarray(direction, dtype=np.float64).tobytes(), n)
+        if key not in self._memo:
+            self._memo[key] = self._perturbations_per_chord(direction, n)
+        return self._memo[key]
+
+    def _perturbations_per_chord(self, direction, n):
         from . import zscan
         lo, hi = self.world_box()
         if self.npert == 0 or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
@@ -332,7 +395,8 @@ class CompiledObject:
     def _brick_lists(self):
         """For a grid of bricks over the object's box, the perturbations whose support meets
         each brick (so that F at a point costs only the perturbations near it)."""
-        if not hasattr(self, "_bricks"):
+        m = self._memo
+        if "bricks" not in m:
             nb = self.BRICKS
             lo, hi = self.box
             size = np.maximum(hi - lo, 1e-300) / nb
@@ -347,8 +411,9 @@ class CompiledObject:
                     for b in range(i0[k, 1], i1[k, 1] + 1):
                         for c in range(i0[k, 2], i1[k, 2] + 1):
                             lists[(a * nb + b) * nb + c].append(k)
-            self._bricks = (lo, size, [np.array(x, dtype=np.int64) for x in lists])
-        return self._bricks
+            m["bricks"] = (*_frozen(lo.copy(), size),
+                           list(_frozen(*[np.array(x, dtype=np.int64) for x in lists])))
+        return m["bricks"]
 
     def F(self, p):
         """F at object-space points (n, 3); with many perturbations each point evaluates only
