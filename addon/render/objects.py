@@ -403,16 +403,24 @@ class CompiledObject:
             slo, shi, _ = self._support_boxes()
             i0 = np.clip(np.floor((slo - lo) / size), 0, nb - 1).astype(np.int64)
             i1 = np.clip(np.floor((shi - lo) / size), 0, nb - 1).astype(np.int64)
-            lists = [[] for _ in range(nb ** 3)]
-            for k in range(self.npert):
-                if np.any(slo[k] > shi[k]) or np.any(shi[k] < lo) or np.any(slo[k] > hi):
-                    continue
-                for a in range(i0[k, 0], i1[k, 0] + 1):
-                    for b in range(i0[k, 1], i1[k, 1] + 1):
-                        for c in range(i0[k, 2], i1[k, 2] + 1):
-                            lists[(a * nb + b) * nb + c].append(k)
-            m["bricks"] = (*_frozen(lo.copy(), size),
-                           list(_frozen(*[np.array(x, dtype=np.int64) for x in lists])))
+            # every (perturbation, brick) pair of the supports' brick ranges at once (the cloud
+            # of 1000 bulges' lists took 29 ms in a loop over them), each brick's list in
+            # increasing perturbation order
+            ks = np.nonzero(~(np.any(slo > shi, axis=1) | np.any(shi < lo, axis=1)
+                              | np.any(slo > hi, axis=1)))[0]
+            span = i1[ks] - i0[ks] + 1                              # bricks per axis
+            cnt = span.prod(axis=1)
+            kk = np.repeat(ks, cnt)
+            j = np.arange(len(kk)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+            sy, sz = np.repeat(span[:, 1], cnt), np.repeat(span[:, 2], cnt)
+            a = i0[kk, 0] + j // (sy * sz)
+            b = i0[kk, 1] + (j // sz) % sy
+            c = i0[kk, 2] + j % sz
+            bid = (a * nb + b) * nb + c
+            order = np.argsort(bid, kind="stable")
+            cuts = np.cumsum(np.bincount(bid, minlength=nb ** 3))[:-1]
+            lists = np.split(kk[order].astype(np.int64), cuts)
+            m["bricks"] = (*_frozen(lo.copy(), size), list(_frozen(*lists)))
         return m["bricks"]
 
     def F(self, p):
