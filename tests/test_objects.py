@@ -6,13 +6,17 @@ from fclouds import scene as sc
 from fclouds.objects import compile_scene
 
 
-def _object(perts, radii=(1.0, 0.8, 0.6)):
+def _object(perts, radii=(1.0, 0.8, 0.6), edge=0.0, shift=0.0):
+    """The compiled ellipsoid of radii with perturbations perts, soft edge edge, moved shift
+    along x."""
     data = {"format": "functional-clouds", "version": 1,
             "camera": {"type": "perspective", "fov_y_deg": 40, "width": 8, "height": 8,
                        "matrix_world": [[1, 0, 0, 0], [0, 0, -1, -5], [0, 1, 0, 0], [0, 0, 0, 1]]},
             "objects": [{"primitive": {"type": "ellipsoid", "radii": list(radii)},
                          "perturbations": perts,
-                         "material": {"type": "volume", "density": 1.0}}]}
+                         "matrix_world": [[1, 0, 0, shift], [0, 1, 0, 0], [0, 0, 1, 0],
+                                          [0, 0, 0, 1]],
+                         "material": {"type": "volume", "density": 1.0, "edge": edge}}]}
     return compile_scene(sc.validate(data)).objects[0]
 
 
@@ -107,18 +111,10 @@ def test_what_an_object_works_out_is_kept_for_its_definition_alone():
     shared arrays are read-only."""
     from fclouds import objects
 
-    def spec(amp0=-1.5, edge=0.2, shift=0.0):
+    def obj(amp0=-1.5, edge=0.2, shift=0.0):
         perts = _perts(60)
         perts[0] = dict(perts[0], amplitude=amp0)
-        return {"format": "functional-clouds", "version": 1,
-                "camera": {"type": "perspective", "fov_y_deg": 40, "width": 8, "height": 8,
-                           "matrix_world": [[1, 0, 0, 0], [0, 0, -1, -5], [0, 1, 0, 0],
-                                            [0, 0, 0, 1]]},
-                "objects": [{"primitive": {"type": "ellipsoid", "radii": [1.0, 0.8, 0.6]},
-                             "perturbations": perts,
-                             "matrix_world": [[1, 0, 0, shift], [0, 1, 0, 0], [0, 0, 1, 0],
-                                              [0, 0, 0, 1]],
-                             "material": {"type": "volume", "density": 1.0, "edge": edge}}]}
+        return _object(perts, edge=edge, shift=shift)
 
     def analyses(o):
         return (o._support_boxes(), o._bulge_features(), o.band_thickness(),
@@ -130,20 +126,19 @@ def test_what_an_object_works_out_is_kept_for_its_definition_alone():
         return np.array_equal(a, b)
 
     objects.clear_memo()
-    base = sc.validate(spec())
-    a = compile_scene(base).objects[0]
+    a = obj()
     first = analyses(a)
-    b = compile_scene(base).objects[0]
+    b = obj()
     assert b._memo is a._memo and same(analyses(b), first)
     slo = b._support_boxes()[0]
     assert not slo.flags.writeable
-    for changed in (spec(amp0=-1.4), spec(edge=0.25), spec(shift=0.5)):
-        c = compile_scene(sc.validate(changed)).objects[0]
+    for changed in (dict(amp0=-1.4), dict(edge=0.25), dict(shift=0.5)):
+        c = obj(**changed)
         assert c._memo is not a._memo and ("band", 8192) not in c._memo
         got = analyses(c)
         objects.clear_memo()
-        cold = analyses(compile_scene(sc.validate(changed)).objects[0])
+        cold = analyses(obj(**changed))
         assert same(got, cold)
     # and what the changed ones worked out is theirs: the first definition's is as it was
     objects.clear_memo()
-    assert same(analyses(compile_scene(base).objects[0]), first)
+    assert same(analyses(obj()), first)

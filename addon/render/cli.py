@@ -89,7 +89,7 @@ def cmd_render(args):
             # where the time went (renderer.render_scene; in threads the light grids build
             # beside the cells and batches)
             light = f", light grids {s['light_build_seconds']:.3f} s beside them" \
-                if "light_build_seconds" in s and "light" not in ph and "workers" not in ph else ""
+                if "light_build_seconds" in s and "workers" not in ph else ""
             print("  time: " + ", ".join(f"{k} {v:.3f} s" for k, v in ph.items()) + light)
         for k, w in enumerate(s.get("worker_phase_seconds") or []):
             if w:

@@ -1066,6 +1066,22 @@ class LightRig:
                       "light_grid_spacing": self.h_across, "light_build_seconds": time.perf_counter() - t0}
 
     # ---------------------------------------------------------------- helpers
+    def shadow_directions(self):
+        """The directions the volumes' shadow rays run along: each sun's, each point light's from
+        the volumes' box centre, the occluded sky's straight up; none without volumes."""
+        if not self.has_volume:
+            return []
+        centre = 0.5 * (self.bounds[0] + self.bounds[1])
+        out = []
+        for e in self.entries:
+            if e["kind"] == "sun":
+                out.append(e["dir"])
+            elif e["kind"] == "point" and np.linalg.norm(e["pos"] - centre) > 0:
+                out.append(e["pos"] - centre)
+            elif e["kind"] == "ambient" and e["occlusion"]:
+                out.append(np.array([0.0, 0.0, 1.0]))
+        return out
+
     def _all_grids(self):
         """Every grid the rig looks up: the suns', the point lights', the occluded sky's."""
         for e in self.entries:

@@ -267,13 +267,17 @@ class CompiledObject:
     # 332 ns by bricks; 100: 1044 against 600)
     BRICK_MIN_PERTS = 48
 
+    def _kept(self, key, make):
+        """make()'s result for this object's definition, worked out once (_MEMO)."""
+        m = self._memo
+        if key not in m:
+            m[key] = make()
+        return m[key]
+
     def _support_boxes(self):
         """Object-space boxes of the perturbations' supports (Q_i > 0) and whether each is
         bounded; unbounded ones span everything, empty ones nothing (lo = inf, hi = -inf)."""
-        m = self._memo
-        if "sboxes" not in m:
-            m["sboxes"] = _frozen(*quadric_boxes(-self.pcoef))
-        return m["sboxes"]
+        return self._kept("sboxes", lambda: _frozen(*quadric_boxes(-self.pcoef)))
 
     def _bulge_features(self):
         """(sizes, puffs) of the perturbations with a bounded, non-empty support (object space):
@@ -284,28 +288,28 @@ class CompiledObject:
         centre's value, F <= 0 where (Q / Q_c)^3 >= 1 + F_c / a, i.e. within s w of the centre,
         s = sqrt(1 - (1 + F_c / a)^(1/3)).  Bulges that overlap into one medium (F_c far below
         -a) keep their support's size, so do dents and bulges that reach no medium (F_c >= 0)."""
-        m = self._memo
-        if "bfeat" not in m:
-            slo, shi, bounded = self._support_boxes()
-            ok = np.nonzero(bounded & np.all(shi >= slo, axis=1))[0]
-            w = 0.5 * (shi - slo)[ok].min(axis=1) if len(ok) else np.zeros(0)
-            puff = np.zeros(len(ok), dtype=bool)
-            s = np.ones(len(ok))
-            bul = np.nonzero(self.amp[ok] < 0)[0]
-            if len(bul):
-                A, b, _ = qd.matrix_parts(self.pcoef[ok[bul]])
-                # the support's peak: grad Q = 2 A x + b = 0 (A negative definite: bounded)
-                ctr = np.linalg.solve(2.0 * A, -b[..., None])[..., 0]
-                qc = np.einsum("kj,kj->k", qd.phi(ctr), self.pcoef[ok[bul]])
-                a = -self.amp[ok[bul]] * np.maximum(qc, 0.0) ** 3
-                fc = self._F_direct(ctr) if self.npert <= 2048 else self.F(ctr)
-                own = (fc < 0) & (fc > -a) & (a > 0)
-                with np.errstate(invalid="ignore", divide="ignore"):
-                    ss = np.sqrt(np.clip(1.0 - np.cbrt(1.0 + fc / a), 0.0, 1.0))
-                s[bul[own]] = ss[own]
-                puff[bul[own]] = True
-            m["bfeat"] = _frozen(w * s, puff)
-        return m["bfeat"]
+        return self._kept("bfeat", self._work_out_bulge_features)
+
+    def _work_out_bulge_features(self):
+        slo, shi, bounded = self._support_boxes()
+        ok = np.nonzero(bounded & np.all(shi >= slo, axis=1))[0]
+        w = 0.5 * (shi - slo)[ok].min(axis=1) if len(ok) else np.zeros(0)
+        puff = np.zeros(len(ok), dtype=bool)
+        s = np.ones(len(ok))
+        bul = np.nonzero(self.amp[ok] < 0)[0]
+        if len(bul):
+            A, b, _ = qd.matrix_parts(self.pcoef[ok[bul]])
+            # the support's peak: grad Q = 2 A x + b = 0 (A negative definite: bounded)
+            ctr = np.linalg.solve(2.0 * A, -b[..., None])[..., 0]
+            qc = np.einsum("kj,kj->k", qd.phi(ctr), self.pcoef[ok[bul]])
+            a = -self.amp[ok[bul]] * np.maximum(qc, 0.0) ** 3
+            fc = self._F_direct(ctr) if self.npert <= 2048 else self.F(ctr)
+            own = (fc < 0) & (fc > -a) & (a > 0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                ss = np.sqrt(np.clip(1.0 - np.cbrt(1.0 + fc / a), 0.0, 1.0))
+            s[bul[own]] = ss[own]
+            puff[bul[own]] = True
+        return _frozen(w * s, puff)
 
     def _F_direct(self, p):
         """F at points p (n, 3) summing every perturbation, in chunks of points: F's way with
@@ -344,22 +348,19 @@ class CompiledObject:
         points spread over the object's box (a fixed sequence: the same every render).  0 when
         the medium is there but no point falls in its band (far thinner than the box / n^(1/3));
         inf for a hard edge, an unbounded box or no medium at those points."""
-        m = self._memo
-        if ("band", n) not in m:
-            lo, hi = self.box
-            band_w = math.inf
-            if self.edge > 0 and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi)):
-                p = lo + (hi - lo) * np.random.default_rng(12345).random((n, 3))
-                Fv = self.F(p)
-                band = np.nonzero((Fv < 0) & (Fv > -self.edge))[0]
-                if len(band) >= 16:
-                    gw = self.gradient(p[band]) @ self.Minv[:3, :3]
-                    band_w = float(np.median(self.edge / np.maximum(
-                        np.linalg.norm(gw, axis=1), 1e-300)))
-                elif np.any(Fv < 0):
-                    band_w = 0.0
-            m["band", n] = band_w
-        return m["band", n]
+        return self._kept(("band", n), lambda: self._work_out_band(n))
+
+    def _work_out_band(self, n):
+        lo, hi = self.box
+        if not (self.edge > 0 and np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            return math.inf
+        p = lo + (hi - lo) * np.random.default_rng(12345).random((n, 3))
+        Fv = self.F(p)
+        band = np.nonzero((Fv < 0) & (Fv > -self.edge))[0]
+        if len(band) >= 16:
+            gw = self.gradient(p[band]) @ self.Minv[:3, :3]
+            return float(np.median(self.edge / np.maximum(np.linalg.norm(gw, axis=1), 1e-300)))
+        return 0.0 if np.any(Fv < 0) else math.inf
 
     def perturbations_per_chord(self, direction, n=8):
         """How many perturbations a line along direction (world) meets on average, over the
@@ -367,12 +368,10 @@ class CompiledObject:
         its shadow's bounding rectangle) that meet where its medium can be (zscan.
         RayCoefficients: each line keeps the perturbations whose support it pierces).  What an
         exact shadow ray through the medium carries (its cost grows with it)."""
-        key = ("chord", np.asarray(direction, dtype=np.float64).tobytes(), n)
-        if key not in self._memo:
-            self._memo[key] = self._perturbations_per_chord(direction, n)
-        return self._memo[key]
+        return self._kept(("chord", np.asarray(direction, dtype=np.float64).tobytes(), n),
+                          lambda: self._work_out_perturbations_per_chord(direction, n))
 
-    def _perturbations_per_chord(self, direction, n):
+    def _work_out_perturbations_per_chord(self, direction, n):
         from . import zscan
         lo, hi = self.world_box()
         if self.npert == 0 or not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
@@ -395,33 +394,33 @@ class CompiledObject:
     def _brick_lists(self):
         """For a grid of bricks over the object's box, the perturbations whose support meets
         each brick (so that F at a point costs only the perturbations near it)."""
-        m = self._memo
-        if "bricks" not in m:
-            nb = self.BRICKS
-            lo, hi = self.box
-            size = np.maximum(hi - lo, 1e-300) / nb
-            slo, shi, _ = self._support_boxes()
-            i0 = np.clip(np.floor((slo - lo) / size), 0, nb - 1).astype(np.int64)
-            i1 = np.clip(np.floor((shi - lo) / size), 0, nb - 1).astype(np.int64)
-            # every (perturbation, brick) pair of the supports' brick ranges at once (the cloud
-            # of 1000 bulges' lists took 29 ms in a loop over them), each brick's list in
-            # increasing perturbation order
-            ks = np.nonzero(~(np.any(slo > shi, axis=1) | np.any(shi < lo, axis=1)
-                              | np.any(slo > hi, axis=1)))[0]
-            span = i1[ks] - i0[ks] + 1                              # bricks per axis
-            cnt = span.prod(axis=1)
-            kk = np.repeat(ks, cnt)
-            j = np.arange(len(kk)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
-            sy, sz = np.repeat(span[:, 1], cnt), np.repeat(span[:, 2], cnt)
-            a = i0[kk, 0] + j // (sy * sz)
-            b = i0[kk, 1] + (j // sz) % sy
-            c = i0[kk, 2] + j % sz
-            bid = (a * nb + b) * nb + c
-            order = np.argsort(bid, kind="stable")
-            cuts = np.cumsum(np.bincount(bid, minlength=nb ** 3))[:-1]
-            lists = np.split(kk[order].astype(np.int64), cuts)
-            m["bricks"] = (*_frozen(lo.copy(), size), list(_frozen(*lists)))
-        return m["bricks"]
+        return self._kept("bricks", self._work_out_brick_lists)
+
+    def _work_out_brick_lists(self):
+        nb = self.BRICKS
+        lo, hi = self.box
+        size = np.maximum(hi - lo, 1e-300) / nb
+        slo, shi, _ = self._support_boxes()
+        i0 = np.clip(np.floor((slo - lo) / size), 0, nb - 1).astype(np.int64)
+        i1 = np.clip(np.floor((shi - lo) / size), 0, nb - 1).astype(np.int64)
+        # every (perturbation, brick) pair of the supports' brick ranges at once (the cloud of
+        # 1000 bulges' lists took 29 ms in a loop over them), each brick's list in increasing
+        # perturbation order
+        ks = np.nonzero(~(np.any(slo > shi, axis=1) | np.any(shi < lo, axis=1)
+                          | np.any(slo > hi, axis=1)))[0]
+        span = i1[ks] - i0[ks] + 1                              # bricks per axis
+        cnt = span.prod(axis=1)
+        kk = np.repeat(ks, cnt)
+        j = np.arange(len(kk)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        sy, sz = np.repeat(span[:, 1], cnt), np.repeat(span[:, 2], cnt)
+        a = i0[kk, 0] + j // (sy * sz)
+        b = i0[kk, 1] + (j // sz) % sy
+        c = i0[kk, 2] + j % sz
+        bid = (a * nb + b) * nb + c
+        order = np.argsort(bid, kind="stable")
+        cuts = np.cumsum(np.bincount(bid, minlength=nb ** 3))[:-1]
+        lists = np.split(kk[order].astype(np.int64), cuts)
+        return (*_frozen(lo.copy(), size), list(_frozen(*lists)))
 
     def F(self, p):
         """F at object-space points (n, 3); with many perturbations each point evaluates only

@@ -278,25 +278,6 @@ def _sharp_shadows(obj, h_across, dirs, costly=False):
     return obj.band_thickness() < h_across
 
 
-def _light_directions(lights, bounds):
-    """The directions the volumes' shadow rays run along (a sun's, a point light's from the
-    volumes' box centre, the occluded sky's straight up); none without volumes (bounds None)."""
-    if bounds is None:
-        return []
-    centre = 0.5 * (np.asarray(bounds[0], float) + np.asarray(bounds[1], float))
-    out = []
-    for li in lights:
-        if li["type"] == "sun":
-            out.append(np.asarray(li["direction"], dtype=np.float64))
-        elif li["type"] == "point":
-            d = np.asarray(li["position"], dtype=np.float64) - centre
-            if np.linalg.norm(d) > 0:
-                out.append(d)
-        elif li["type"] == "ambient" and li.get("occlusion"):
-            out.append(np.array([0.0, 0.0, 1.0]))
-    return out
-
-
 def _shadow_feature(volumes):
     """The finest texture cell (world units) of the volumes whose texture is optically thick at
     that scale (sigma0 x largest texture factor x cell >= 1): their shadows are as sharp as the
@@ -647,7 +628,7 @@ class _Renderer:
         # held at 0.006: 2.10 % on the grid, 0.84 % with exact rays, 0.51 -> 0.93 s; at 0.03
         # 4.55 -> 2.60 %, 0.42 -> 0.67 s; bench/dim_images.py): there a sharp medium takes them
         # whatever they cost
-        dirs = _light_directions(lights, self.rig.bounds)
+        dirs = self.rig.shadow_directions()
         sharp = bool(dirs) and any(_sharp_shadows(o, self.rig.h_across, dirs, costly=self.st.dim)
                                    for o in self.volumes)
         if fine:
