@@ -15,6 +15,9 @@ boundaries alone, one evaluation a step.
 
 import numpy as np
 
+#: the most steps crossing the band's ends whose two parts go to one _positive_part call
+MERGE_MAX = 4096
+
 
 def step_mean(F0, Fm, F1, edge):
     """Mean of clamp(-F / w, 0, 1) over steps (arrays of one shape, float32 out) whose F is the
@@ -52,15 +55,23 @@ def _crossing_mean(g0, p, q, below, above):
     max(g, 0) - max(g - 1, 0), each the integral of g - level over where it is positive.
     below, above (masks): where g may fall below 0 and rise above 1 on [0, 1]; elsewhere
     max(g, 0) is g, integrated as a quadratic, and max(g - 1, 0) is 0 (a step crossing one
-    end of the band: half the root finding)."""
+    end of the band: half the root finding).  Both parts in one call of _positive_part up to
+    MERGE_MAX steps (its numpy calls, not its elements, are most of its cost on a few hundred
+    steps; beyond, the copies cost more)."""
     one = g0.dtype.type(1.0)
     f = g0.dtype.type
     out = g0 + f(0.5) * p + f(1.0 / 3.0) * q
     b = np.flatnonzero(below)
-    if len(b):
-        out[b] = _positive_part(g0[b], p[b], q[b])
     a = np.flatnonzero(above)
-    if len(a):
+    nb = len(b)
+    if nb + len(a) <= MERGE_MAX:
+        if nb or len(a):
+            part = _positive_part(np.concatenate([g0[b], g0[a] - one]),
+                                  np.concatenate([p[b], p[a]]), np.concatenate([q[b], q[a]]))
+            out[b] = part[:nb]
+            out[a] -= part[nb:]
+    else:
+        out[b] = _positive_part(g0[b], p[b], q[b])
         out[a] -= _positive_part(g0[a] - one, p[a], q[a])
     return np.clip(out, 0.0, 1.0)
 
@@ -81,16 +92,18 @@ def _positive_part(c, p, q):
     b = np.clip(np.maximum(r1, r2), f(0.0), f(1.0))
     a[~real] = 1.0
     b[~real] = 1.0
-    total = np.zeros_like(c)
-    for x0, x1 in ((f(0.0), a), (a, b), (b, f(1.0))):
-        xm = f(0.5) * (x0 + x1)
-        h0 = c + x0 * (p + x0 * q)
-        hm = c + xm * (p + xm * q)
-        h1 = c + x1 * (p + x1 * q)
-        # Simpson's rule, exact on a quadratic piece (no difference of antiderivatives to
-        # cancel: float32 holds)
-        total += ((x1 - x0) * (h0 + f(4.0) * hm + h1) * f(1.0 / 6.0)) * (hm > 0)
-    return total
+
+    # the three pieces side by side, rows of one array: [0, a], [a, b], [b, 1]
+    x = np.stack([np.zeros_like(c), a, b, np.ones_like(c)])
+    x0, x1 = x[:-1], x[1:]
+    xm = f(0.5) * (x0 + x1)
+    h0 = c + x0 * (p + x0 * q)
+    hm = c + xm * (p + xm * q)
+    h1 = c + x1 * (p + x1 * q)
+    # Simpson's rule, exact on a quadratic piece (no difference of antiderivatives to cancel:
+    # float32 holds); the pieces summed in order
+    pieces = ((x1 - x0) * (h0 + f(4.0) * hm + h1) * f(1.0 / 6.0)) * (hm > 0)
+    return pieces[0] + pieces[1] + pieces[2]
 
 
 def pass_mean(Fb, bnd, edge, with_misfit=True):
