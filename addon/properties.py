@@ -288,8 +288,10 @@ class FCLOUDS_PG_scene(bpy.types.PropertyGroup):
     ms_c: FloatProperty(name="Eccentricity Factor", default=0.5, min=0.0, max=1.0,
                         description="Octave k scatters with the phase eccentricity × c^k")
     leaf_tile: EnumProperty(
-        name="Leaf Tile", default="16",
-        items=[(str(n), f"{n} px", f"Leaf cells of {n}×{n} pixels") for n in (1, 2, 4, 8, 16, 32)],
+        name="Leaf Tile", default="AUTO",
+        items=[("AUTO", "Auto", "32 px where adaptive pixels trace a lattice first (tolerance "
+                "0.02 and looser, one sample a pixel), 16 px where every pixel is traced")]
+        + [(str(n), f"{n} px", f"Leaf cells of {n}×{n} pixels") for n in (1, 2, 4, 8, 16, 32)],
         description="Screen tile size (pixels) of subdivision leaf cells")
     ambient_strength: FloatProperty(
         name="Sky Ambient", default=1.0, min=0.0, soft_max=4.0,

@@ -245,3 +245,28 @@ def test_a_feature_smaller_than_the_lattice_is_traced(size):
     else:
         assert (want > 0.5).sum() >= 3
         assert np.abs(a - want).max() <= 1e-3
+
+
+def test_auto_leaf_tiles_are_wide_where_adaptive_pixels_trace():
+    """render.leaf_tile "auto" (the default): 32-pixel leaf tiles where adaptive pixels trace a
+    lattice first (tolerance 0.02 and looser, one sample a pixel), 16 where every pixel is
+    traced.  Truth: the same scene with those sizes set, bit for bit, and the analytic chords
+    of the homogeneous ellipsoid within the tolerance either way."""
+    sigma = 1.7
+    cam = dict(CAMERAS["perspective-outside"], width=96, height=72)
+    M = trs((0.2, -0.1, 0.3), (1, 2, 0.5), 0.7, (1.3, 0.8, 1.1))
+
+    def render(**r):
+        return render_scene(make_scene([ellipsoid((2, 1.5, 1), M, sigma)], cam=cam, render=r))
+    for r, wide in ((dict(tolerance=0.05), True), (dict(tolerance=0.01), False),
+                    (dict(tolerance=0.05, samples_per_pixel=4), False),
+                    (dict(tolerance=0.05, adaptive_pixels=False), False)):
+        auto = render(**r)
+        fixed = render(**r, leaf_tile=32 if wide else 16)
+        other = render(**r, leaf_tile=16 if wide else 32)
+        assert np.array_equal(auto.rgba, fixed.rgba), r
+        assert auto.stats["leaves"] == fixed.stats["leaves"] != other.stats["leaves"], r
+    chord, _ = ellipsoid_chords(make_scene([ellipsoid((2, 1.5, 1), M, sigma)], cam=cam))
+    want = -np.expm1(-sigma * chord)
+    res = render(tolerance=0.05)
+    assert np.sqrt(np.mean((alpha_of(res) - want) ** 2)) <= 0.05 * res.rgba[..., :3].mean()

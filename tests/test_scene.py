@@ -76,7 +76,7 @@ def test_minimal_scene_normalized_defaults():
     assert n["background"] == [0.0, 0.0, 0.0] and n["film_transparent"] is False
     assert n["lights"] == [] and n["atmosphere"] is None
     assert n["render"] == {"samples_per_pixel": 1, "transmittance_epsilon": 1e-3, "tolerance": 1e-3,
-                           "max_step": None, "jitter": True, "seed": 0, "leaf_tile": 16, "threads": 0,
+                           "max_step": None, "jitter": True, "seed": 0, "leaf_tile": "auto", "threads": 0,
                            "parallel": "auto", "adaptive_pixels": True,
                            "multiple_scattering": None}
 
@@ -693,7 +693,8 @@ def test_render_settings():
     assert_problem(R(jitter="yes"), "render.jitter", "expected true or false")
     assert_problem(R(adaptive_pixels=1), "render.adaptive_pixels", "expected true or false")
     assert_problem(R(seed=1.5), "render.seed", "expected an integer")
-    assert_problem(R(leaf_tile=3), "render.leaf_tile", "must be one of 1, 2, 4, 8, 16, 32")
+    assert_problem(R(leaf_tile=3), "render.leaf_tile", 'must be "auto" or one of 1, 2, 4, 8, 16, 32')
+    assert_problem(R(leaf_tile="big"), "render.leaf_tile", 'must be "auto" or one of')
     assert_problem(R(threads=-1), "render.threads", "≥ 0")
     assert_problem(R(parallel="fast"), "render.parallel", "auto")
     assert_problem(with_(lambda d: d.update(render=[])), "render", "expected an object")

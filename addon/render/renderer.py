@@ -39,6 +39,7 @@ RAYS_PER_BATCH = 16384
 PERT_COST = 16.0               # live perturbations that cost a sample as much as the rest of it
 LEAVES_PER_WAVE = 2
 STEPS_PER_PASS = 8
+AUTO_LEAF_ADAPTIVE = 32         # render.leaf_tile "auto" where adaptive pixels trace (_Settings)
 SHORT_PASS_ROWS = 2048          # rays whose steps end early get a half pass from this many
 SKIP_MIN_PERTURBATIONS = 32     # live perturbations per ray from which empty spans are skipped
 TAIL_PASSES = 4                 # a ray's passes before its passes get TAIL_WIDTH times longer
@@ -132,10 +133,23 @@ class _Settings:
         self.max_step = r.get("max_step")
         self.jitter = bool(r.get("jitter", True))
         self.seed = int(r.get("seed", 0))
-        self.leaf = int(r.get("leaf_tile", 16))
         self.multiple_scattering = r.get("multiple_scattering")
         self.parallel = r.get("parallel", "auto")
         self.adaptive_pixels = bool(r.get("adaptive_pixels", True))
+        # adaptive pixels (adaptive.py) where the render can take them: one ray a pixel at a
+        # loose tolerance, no opaque surfaces (a thin one between lattice pixels would be lost)
+        self.adaptive_ok = (self.adaptive_pixels and self.tol >= adaptive.MIN_TOLERANCE
+                            and self.spp == 1 and not cscene.surfaces)
+        # leaf tiles: "auto" takes AUTO_LEAF_ADAPTIVE pixels where the rays are adaptive pixels'
+        # and 16 where every pixel is traced.  A lattice of a third of the pixels leaves the
+        # rays fewer and the cells' and passes' costs, per leaf and per call, more of the time:
+        # 32-pixel tiles ran the benchmark's scenes 3-21 % faster at tolerances 0.02-0.2 (the
+        # target cloud 320x180 at 0.1 / 0.2: 0.93x / 0.97x, paired medians of 40 in worker
+        # processes; 1280x720 0.91x at 0.1; the cloud of 1000 bulges 0.79x-0.94x), errors the
+        # same to 0.03 %; with every pixel traced (0.01) they cost up to 18 % more (the wider
+        # tiles at the clouds' edges trace more empty pixels)
+        lt = r.get("leaf_tile", "auto")
+        self.leaf = (AUTO_LEAF_ADAPTIVE if self.adaptive_ok else 16) if lt == "auto" else int(lt)
         # the tolerance was held against a dim image (render_scene's pre-pass measured its
         # brightness Q above brightness.Q_MAX: _for_brightness sets this private setting)
         self.dim = r.get(HELD_Q) is not None
@@ -542,9 +556,7 @@ class _Renderer:
         self.adaptive_steps = True
         # adaptive pixels (adaptive.py): a lattice of pixels first, the rest where it disagrees
         st = self.st
-        self.adaptive = adaptive.theta(st.tol) if (
-            st.adaptive_pixels and st.tol >= adaptive.MIN_TOLERANCE and st.spp == 1
-            and not self.cscene.surfaces and st.leaf >= 4) else None
+        self.adaptive = adaptive.theta(st.tol) if st.adaptive_ok and st.leaf >= 4 else None
         self.exact = not self.st.lit and all(o.texture is None and o.edge == 0 for o in self.volumes)
         self.stats["mode"] = "exact" if self.exact else "marched"
 

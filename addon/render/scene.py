@@ -874,11 +874,14 @@ def _render(c, v, path="render"):
                 "b": c.num(c.get(ms, "b", 0.5), _join(mp, "b"), 0.0, 1.0),
                 "c": c.num(c.get(ms, "c", 0.5), _join(mp, "c"), 0.0, 1.0),
             }
-    lt = g("leaf_tile", 16)
-    if _is_int(lt) and lt in LEAF_TILES:
+    lt = g("leaf_tile", "auto")
+    if lt == "auto":
+        out["leaf_tile"] = "auto"
+    elif _is_int(lt) and lt in LEAF_TILES:
         out["leaf_tile"] = int(lt)
     else:
-        c.add(p("leaf_tile"), f"must be one of {', '.join(map(str, LEAF_TILES))}, got {_describe(lt)}")
+        c.add(p("leaf_tile"), f"must be \"auto\" or one of {', '.join(map(str, LEAF_TILES))}, "
+                              f"got {_describe(lt)}")
     if any(x is _BAD for x in out.values()):
         return _BAD
     return out

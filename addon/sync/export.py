@@ -428,7 +428,7 @@ def render_dict(scene):
             "max_step": float(sfc.max_step) if sfc.use_max_step else None,
             "jitter": bool(sfc.jitter), "seed": int(sfc.seed),
             "adaptive_pixels": bool(sfc.adaptive_pixels),
-            "leaf_tile": int(sfc.leaf_tile),
+            "leaf_tile": "auto" if sfc.leaf_tile == "AUTO" else int(sfc.leaf_tile),
             "multiple_scattering": ({"octaves": int(sfc.ms_octaves), "a": float(sfc.ms_a),
                                      "b": float(sfc.ms_b), "c": float(sfc.ms_c)}
                                     if sfc.use_multiple_scattering else None)}

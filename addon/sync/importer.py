@@ -224,7 +224,7 @@ def apply_settings(data, scene):
     else:
         sfc.use_max_step = False
     if "leaf_tile" in r:
-        sfc.leaf_tile = str(int(r["leaf_tile"]))
+        sfc.leaf_tile = "AUTO" if r["leaf_tile"] == "auto" else str(int(r["leaf_tile"]))
     ms = r.get("multiple_scattering")
     sfc.use_multiple_scattering = ms is not None
     if ms is not None:

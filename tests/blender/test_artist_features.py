@@ -54,7 +54,7 @@ def test_presets(artist):
     assert p["look"]["noise_octaves"] == 6
     assert p["apply_q"] == ["FINISHED"]
     assert p["quality"]["tolerance"] == pytest.approx(0.005)
-    assert p["quality"]["samples"] == 4 and p["quality"]["leaf_tile"] == "16"
+    assert p["quality"]["samples"] == 4 and p["quality"]["leaf_tile"] == "AUTO"
     assert p["quality"]["preset"] == "CUSTOM"
     assert p["add"] == ["FINISHED"] and p["mine_exists"]
     assert p["mine_density"] == pytest.approx(7.25) and p["mine_mode"] == "INVERSE"

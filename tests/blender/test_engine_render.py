@@ -16,6 +16,7 @@ def test_passes_match_standalone_render(render_result):
     assert r["shape"] == [32, 48, 4]
     assert r["alpha_max"] > 0.5 and r["alpha_min"] == 0.0     # a cloud on an empty film
     tol = r["tolerance"]
+    assert r["leaf_tile"] == "auto"                         # the panel's default, exported as such
     # the engine renders the very dict the exporter writes: per-pixel agreement
     assert r["rgba_max_diff"] <= tol
     assert r["trans_max_diff"] <= tol

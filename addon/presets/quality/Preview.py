@@ -8,4 +8,4 @@ scene.fclouds.transmittance_epsilon = 0.01
 scene.fclouds.use_max_step = False
 scene.fclouds.max_step = 0.5
 scene.fclouds.jitter = True
-scene.fclouds.leaf_tile = '8'
+scene.fclouds.leaf_tile = 'AUTO'

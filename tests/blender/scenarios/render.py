@@ -102,6 +102,7 @@ out["depth_empty_ok"] = bool(np.all(depth[~fin] >= 1e9))
 out["alpha_max"] = float(rgba[..., 3].max())
 out["alpha_min"] = float(rgba[..., 3].min())
 out["tolerance"] = float(data["render"]["tolerance"])
+out["leaf_tile"] = data["render"]["leaf_tile"]
 out["tolerance_used"] = float(res.stats["tolerance_used"])
 # what the engine appends to its stats line after the render (RenderEngine.update_stats cannot
 # be wrapped from Python: it is RNA's)
