@@ -287,11 +287,13 @@ class FCLOUDS_PG_scene(bpy.types.PropertyGroup):
                         description="Octave k contributes × b^k")
     ms_c: FloatProperty(name="Eccentricity Factor", default=0.5, min=0.0, max=1.0,
                         description="Octave k scatters with the phase eccentricity × c^k")
+    # the items' numbers are what a .blend file stores: the sizes keep theirs from before Auto
     leaf_tile: EnumProperty(
         name="Leaf Tile", default="AUTO",
         items=[("AUTO", "Auto", "32 px where adaptive pixels trace a lattice first (tolerance "
-                "0.02 and looser, one sample a pixel), 16 px where every pixel is traced")]
-        + [(str(n), f"{n} px", f"Leaf cells of {n}×{n} pixels") for n in (1, 2, 4, 8, 16, 32)],
+                "0.02 and looser, one sample a pixel), 16 px where every pixel is traced", 6)]
+        + [(str(n), f"{n} px", f"Leaf cells of {n}×{n} pixels", k)
+           for k, n in enumerate((1, 2, 4, 8, 16, 32))],
         description="Screen tile size (pixels) of subdivision leaf cells")
     ambient_strength: FloatProperty(
         name="Sky Ambient", default=1.0, min=0.0, soft_max=4.0,

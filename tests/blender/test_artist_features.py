@@ -55,6 +55,7 @@ def test_presets(artist):
     assert p["apply_q"] == ["FINISHED"]
     assert p["quality"]["tolerance"] == pytest.approx(0.005)
     assert p["quality"]["samples"] == 4 and p["quality"]["leaf_tile"] == "AUTO"
+    assert p["quality"]["leaf_tile_stored"] == ["16", "32", "1", "AUTO"]
     assert p["quality"]["preset"] == "CUSTOM"
     assert p["add"] == ["FINISHED"] and p["mine_exists"]
     assert p["mine_density"] == pytest.approx(7.25) and p["mine_mode"] == "INVERSE"

@@ -134,6 +134,14 @@ if mode in ("all", "presets"):
     sfc = scene.fclouds
     qual = {"tolerance": sfc.tolerance, "samples": sfc.samples_per_pixel,
             "preset": sfc.quality_preset, "leaf_tile": sfc.leaf_tile}
+    # what a .blend file stores for the leaf tile is the item's number: those saved before Auto
+    # was added (0-5 for 1-32 px) read as the sizes they were
+    stored = []
+    for number in (4, 5, 0, 6):
+        sfc["leaf_tile"] = number
+        stored.append(sfc.leaf_tile)
+    qual["leaf_tile_stored"] = stored
+    sfc.leaf_tile = qual["leaf_tile"]
     # a user preset: save, change, re-apply
     ob.fclouds.density = 7.25
     ob.fclouds.texture_mode = "INVERSE"
