@@ -18,6 +18,7 @@ import numpy as np
 
 from . import quadrics as qd
 from .errors import SceneError
+from .indexing import ranges
 
 BIG = 1e30
 
@@ -411,7 +412,7 @@ class CompiledObject:
         span = i1[ks] - i0[ks] + 1                              # bricks per axis
         cnt = span.prod(axis=1)
         kk = np.repeat(ks, cnt)
-        j = np.arange(len(kk)) - np.repeat(np.cumsum(cnt) - cnt, cnt)
+        j = ranges(np.zeros_like(cnt), cnt)                     # each pair's brick, 0..cnt-1
         sy, sz = np.repeat(span[:, 1], cnt), np.repeat(span[:, 2], cnt)
         a = i0[kk, 0] + j // (sy * sz)
         b = i0[kk, 1] + (j // sz) % sy

@@ -64,15 +64,14 @@ def _crossing_mean(g0, p, q, below, above):
     b = np.flatnonzero(below)
     a = np.flatnonzero(above)
     nb = len(b)
-    if nb + len(a) <= MERGE_MAX:
-        if nb or len(a):
-            part = _positive_part(np.concatenate([g0[b], g0[a] - one]),
-                                  np.concatenate([p[b], p[a]]), np.concatenate([q[b], q[a]]))
-            out[b] = part[:nb]
-            out[a] -= part[nb:]
-    else:
+    if nb + len(a) > MERGE_MAX:
         out[b] = _positive_part(g0[b], p[b], q[b])
         out[a] -= _positive_part(g0[a] - one, p[a], q[a])
+    elif nb or len(a):
+        part = _positive_part(np.concatenate([g0[b], g0[a] - one]),
+                              np.concatenate([p[b], p[a]]), np.concatenate([q[b], q[a]]))
+        out[b] = part[:nb]
+        out[a] -= part[nb:]
     return np.clip(out, 0.0, 1.0)
 
 
