@@ -88,6 +88,24 @@ def test_bad_input_gives_one_line_error_and_keeps_existing_output(tmp_path):
     assert out.read_bytes() == b"precious"
 
 
+def test_outputs_that_cannot_be_written_are_refused_before_the_render(tmp_path):
+    """A folder named like an image, or a file where a folder should be: refused by name
+    before anything renders or is written (a long render must not end in an unwritable path)."""
+    scene = small_scene(tmp_path / "s.json")
+    (tmp_path / "taken.png").mkdir()
+    (tmp_path / "plain").write_text("a file")
+    good = tmp_path / "out" / "good.exr"
+    for bad, why in ((tmp_path / "taken.png", "is a folder"),
+                     (tmp_path / "plain" / "x.exr", "is a file")):
+        r = run("render", scene, "-o", good, "-o", bad)
+        assert r.returncode == 2, r.stderr
+        assert len(r.stderr.strip().splitlines()) == 1 and "Traceback" not in r.stderr
+        assert "-o" in r.stderr and str(bad) in r.stderr and why in r.stderr
+        assert not good.exists()
+    assert (tmp_path / "plain").read_text() == "a file"
+    assert sorted(p.name for p in tmp_path.rglob("*")) == ["plain", "s.json", "taken.png"]
+
+
 def test_bad_override_is_refused(tmp_path):
     r = run("render", small_scene(tmp_path / "s.json"), "-o", tmp_path / "a.png", "--width", "-3")
     assert r.returncode == 2 and "--width" in r.stderr

@@ -42,6 +42,14 @@ def _positive_int(text):
     return v
 
 
+def _writable(image_io, out):
+    """SceneError on -o unless out can be written (checked before the render, not after)."""
+    try:
+        image_io.check_writable(out)
+    except OSError as e:
+        raise SceneError("-o", f"cannot write {str(out)!r}: {e.strerror or e}") from None
+
+
 def cmd_render(args):
     from . import image_io, scene as sc
     from .renderer import render_scene
@@ -49,6 +57,7 @@ def cmd_render(args):
     for out in outs:
         if out.suffix.lower() not in (".exr", ".png"):
             raise SceneError("-o", f"output must end in .exr or .png, got {out.name!r}")
+        _writable(image_io, out)
     data = sc.read(args.scene)
     if args.width or args.height:
         cam = data.get("camera") if isinstance(data, dict) else None
@@ -76,7 +85,10 @@ def cmd_render(args):
             # the background fills every pixel: the 8-bit view is opaque (the EXR keeps A)
             rgba = rgba.copy()
             rgba[..., 3] = 1.0
-        image_io.write_image(out, rgba, result.depth)
+        try:
+            image_io.write_image(out, rgba, result.depth)
+        except OSError as e:
+            raise SceneError("-o", f"cannot write {str(out)!r}: {e.strerror or e}") from None
     if args.stats:
         s = result.stats
         print(f"{', '.join(map(str, outs))}: {scene['camera']['width']}x{scene['camera']['height']} "

@@ -7,6 +7,7 @@ directories are created.  Row 0 of every array is the TOP row of the image.  NaN
 input raises ValueError (a silently wrong image is never written).
 """
 
+import errno
 import os
 import struct
 import tempfile
@@ -296,6 +297,33 @@ def read_png(path):
 
 
 # --------------------------------------------------------------------------- dispatch
+
+
+def check_writable(path):
+    """Raise OSError (its filename the output's path) unless ``path`` can be written as the
+    writers do it, changing nothing: not a folder itself; its folder, when it exists, takes a
+    temporary file (created and removed); when it does not, the nearest folder that does
+    exist is writable (the writers make the missing ones).  For callers that render first and
+    write after: a long render should not end in a path it cannot write."""
+    path = os.fspath(path)
+    if os.path.isdir(path):
+        raise IsADirectoryError(errno.EISDIR, "is a folder", path)
+    directory = os.path.dirname(os.path.abspath(path))
+    if os.path.isdir(directory):
+        try:
+            fd, tmp = tempfile.mkstemp(prefix="." + os.path.basename(path) + ".tmp", dir=directory)
+        except OSError as e:
+            raise type(e)(e.errno, e.strerror, path) from None
+        os.close(fd)
+        os.unlink(tmp)
+        return
+    up = directory
+    while not os.path.exists(up):
+        up = os.path.dirname(up)
+    if not os.path.isdir(up):
+        raise NotADirectoryError(errno.ENOTDIR, "a folder on its path is a file", path)
+    if not os.access(up, os.W_OK | os.X_OK):
+        raise PermissionError(errno.EACCES, f"cannot make folders in {up!r}", path)
 
 
 def write_image(path, rgba, depth=None):
