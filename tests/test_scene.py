@@ -10,6 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+import fclouds
 from fclouds import scene as S
 from fclouds.errors import SceneError
 
@@ -383,6 +384,27 @@ def test_primitive_type_errors():
 ])
 def test_ellipsoid_radii(radii, phrase):
     assert_problem(with_(lambda d: obj0(d)["primitive"].update(radii=radii)), "objects[0].primitive.radii", phrase)
+
+
+@pytest.mark.parametrize("where", ["primitive", "perturbation"])
+def test_radii_of_one_quadric_within_a_factor_of_1e5(where):
+    """Found by fuzzing: an ellipsoid 2 x 1.5 x 1e-6 (1/r^2 spread 4e12) read as unbounded
+    and rendered NaN in every pixel; a bulge 1e-9 thin, NaN where rays met it.  Beyond 1e5 the
+    scene is refused by field; at 1e5 it validates and renders finite."""
+    def put(radii):
+        def f(d):
+            if where == "primitive":
+                obj0(d)["primitive"] = {"type": "ellipsoid", "radii": radii}
+            else:
+                obj0(d)["perturbations"] = [{"center": [0, 0, 0], "radii": radii, "amplitude": -0.5}]
+        return with_(f)
+    path = "objects[0].primitive.radii" if where == "primitive" else "objects[0].perturbations[0].radii"
+    for radii in ([2, 1.5, 1e-6], [2e8, 1.5, 1.0], [1e-9, 0.5, 0.5]):
+        assert_problem(put(radii), path, "at most 100000 times the smallest")
+    sc = S.validate(put([1.0, 1.0, 1e-5]))
+    sc["camera"].update(width=12, height=8)
+    img = fclouds.render_scene(sc).rgba
+    assert np.all(np.isfinite(img)) and 0.0 <= img[..., 3].min() and img[..., 3].max() <= 1.0
 
 
 @pytest.mark.parametrize("prim", [

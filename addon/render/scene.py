@@ -36,6 +36,7 @@ VERSION = 1
 MAX_COORD = 1e9          # positions, offsets, matrix entries, bounds
 MIN_SIZE = 1e-9          # radii, sizes
 MAX_SIZE = 1e9
+MAX_ASPECT = 1e5         # largest / smallest radius of one quadric (float precision of its shape)
 MAX_COEFF = 1e12         # general quadric coefficients
 MAX_AMPLITUDE = 1e9
 MAX_DENSITY = 1e6
@@ -275,6 +276,13 @@ class _Checker:
         out = self.vec(v, path, n, f"{n} positive numbers", lambda x: x > 0, absmax=None)
         if out is not _BAD and any(x < MIN_SIZE or x > MAX_SIZE for x in out):
             self.add(path, f"must be {n} numbers in [{_fmt(MIN_SIZE)}, {_fmt(MAX_SIZE)}] (absurd size)")
+            return _BAD
+        if out is not _BAD and max(out) > MAX_ASPECT * min(out):
+            # 1 / r^2 spread wider than 1e10 leaves the quadric's shape to round-off (an
+            # ellipsoid 1e6 times longer than wide read as unbounded; its image was NaN)
+            self.add(path, f"the largest radius may be at most {_fmt(MAX_ASPECT)} times the smallest, "
+                           f"got {_fmt(max(out))} and {_fmt(min(out))} (for a longer shape use a "
+                           "cylinder with bounds, for a thinner one a smaller density)")
             return _BAD
         return out
 

@@ -139,7 +139,8 @@ class Texture:
         self.bias = np.broadcast_to(np.asarray(bias, dtype=np.float64), (3,)).copy()
         if not np.all(np.isfinite(self.scale)) or np.any(self.scale == 0):
             raise ValueError("texture scale must be finite and non-zero")
-        self.cell_size = float(np.min(1.0 / np.abs(self.scale)))
+        with np.errstate(over="ignore"):       # a denormal scale: cells of infinite size
+            self.cell_size = float(np.min(1.0 / np.abs(self.scale)))
         # what depends on the grid alone is prepared once per grid: a read-only grid (a baked
         # noise tile, reused from the bake cache) shares it with every texture made from it, so
         # a re-render (viewport, animation) does not rebuild it (a 64^3 tile: ~3 ms here, and
