@@ -478,3 +478,39 @@ def test_entry_exact_cells_reaches_every_grid():
     assert all(g.entry_exact_cells == 1.0 for g in grids)
     plain = LightRig(lights, dens, b, q)
     assert all(g.entry_exact_cells is None for g in plain._all_grids())
+
+
+def test_volume_clusters_are_disjoint_boxes_holding_every_volume():
+    """Light grids' boxes (lighting.volume_clusters): volumes that overlap or nearly touch share
+    one; volumes far apart get their own; never more than MAX_CLUSTERS; every volume's box lies
+    in exactly one, and no two overlap (each grid holds the medium of its box alone)."""
+    from fclouds.lighting import MAX_CLUSTERS, volume_clusters
+
+    def unit(c):
+        c = np.asarray(c, dtype=float)
+        return c - 1.0, c + 1.0
+    assert volume_clusters([unit([0, 0, 0])]) is None
+    assert volume_clusters([unit([0, 0, 0]), unit([1.5, 0.5, 0])]) is None          # overlap
+    assert volume_clusters([unit([0, 0, 0]), unit([2.1, 0, 0])]) is None            # 0.1 apart
+    two = volume_clusters([unit([0, 0, 0]), unit([100, 0, 0])])
+    assert two is not None and len(two) == 2
+    rng = np.random.default_rng(3)
+    # three groups of ten puffs, 200 apart: a grid each; twelve groups along a line: at most
+    # MAX_CLUSTERS (neighbours merged); thirty puffs scattered over 600 units: merged down to
+    # MAX_CLUSTERS their boxes overlap, and end in one (the box of them all, as without)
+    groups = [unit(g + c) for g in ([0, 0, 0], [200, 0, 0], [0, 200, 50])
+              for c in rng.uniform(-3, 3, (10, 3))]
+    line = [unit([100.0 * k, 0, 0] + c) for k in range(12) for c in rng.uniform(-2, 2, (3, 3))]
+    scattered = [unit(c) for c in rng.uniform(-300, 300, (30, 3))]
+    for boxes, count in ((groups, 3), (line, MAX_CLUSTERS), (scattered, None)):
+        cl = volume_clusters(boxes)
+        assert (None if cl is None else len(cl)) == count
+        if cl is None:
+            continue
+        for lo, hi in boxes:
+            inside = [bool(np.all(lo >= a) and np.all(hi <= b)) for a, b in cl]
+            assert sum(inside) == 1
+        for i in range(len(cl)):
+            for j in range(i + 1, len(cl)):
+                (la, ha), (lb, hb) = cl[i], cl[j]
+                assert not (np.all(la <= hb) and np.all(lb <= ha))

@@ -2,6 +2,7 @@
 float round-off: each worker subdivides and batches its own tiles); cancelling, a
 worker's error and a worker's death reach the caller, and the next render works."""
 
+import copy
 import os
 import signal
 import sys
@@ -59,6 +60,31 @@ def test_worker_processes_make_the_threads_image(spp):
     assert a.stats["brightness_q"] is not None and a.stats["tolerance_used"] < 0.01
     assert a.stats["tolerance_used"] == b.stats["tolerance_used"]
     assert seen == sorted(seen) and seen[-1] == 1.0
+
+
+def test_worker_processes_make_the_threads_image_of_clouds_far_apart():
+    """Clouds far apart take light grids of their own (lighting.volume_clusters): every grid of
+    every light (a sun, a point light, the occluded sky) is built in shares and traded, and
+    the workers' image is the threads' image."""
+    def scene(mode):
+        d = cloud_scene(mode)
+        far = copy.deepcopy(d["objects"][0])
+        sun = np.array([0.3, 0.2, -1.0]) / np.linalg.norm([0.3, 0.2, -1.0])
+        m = np.eye(4)
+        m[:3, 3] = -60.0 * sun + [0.0, 0.0, 1.0]       # toward the sun: its shadow falls back
+        far["matrix_world"] = m.tolist()
+        d["objects"].append(far)
+        d["lights"] = d["lights"][:1] + [
+            {"type": "point", "position": [3.0, -3.0, 2.0], "power": 300.0},
+            {"type": "ambient", "color": [0.2, 0.2, 0.3], "occlusion": True}]
+        return sc.validate(d)
+    a = render_scene(scene("threads"))
+    b = render_scene(scene("processes"))
+    assert b.stats["parallel"] == "processes"
+    assert a.rgba[..., 3].max() > 0.5
+    for name in ("rgba", "depth", "transmittance"):
+        assert np.abs(getattr(a, name) - getattr(b, name)).max() <= 1e-6, name
+    assert a.stats["light_grid_nodes"] == b.stats["light_grid_nodes"]
 
 
 def test_a_render_says_where_its_time_went():

@@ -390,9 +390,10 @@ _SIDE_TEX = {"type": "noise", "seed": 3, "frequency": 4.0, "octaves": 3, "resolu
 
 
 def _side_lit_sphere(sigma, tol, light="sun", ball=None, amb=_SIDE["amb"], textured=False,
-                     edge=_SIDE["edge"], **extra):
+                     edge=_SIDE["edge"], far=None, **extra):
     """ball: the radius of _SIDE_BALL (None: no ball); amb: the sky's (ambient) radiance;
-    textured: the density times _SIDE_TEX; edge: the soft edge (0: a hard one); extra:
+    textured: the density times _SIDE_TEX; edge: the soft edge (0: a hard one); far: (x, y, z,
+    sigma) a second sphere of that density (unit radius, the same soft edge) there; extra:
     top-level keys (background, film_transparent)."""
     cam = {"type": "perspective", "fov_y_deg": 30.0, "width": 32, "height": 32,
            "matrix_world": look_at((0, -5, 0), (0, 0, 0)), "near": 0.1, "far": 100.0}
@@ -406,6 +407,10 @@ def _side_lit_sphere(sigma, tol, light="sun", ball=None, amb=_SIDE["amb"], textu
             {"type": "point", "position": list(_SIDE_LAMP["position"]), "power": _SIDE_LAMP["power"]})
     lights = [lamp] + ([{"type": "ambient", "color": [amb] * 3}] if amb else [])
     objs = [sph]
+    if far:
+        objs.append({"primitive": {"type": "ellipsoid", "radii": [1.0, 1.0, 1.0]},
+                     "matrix_world": translate(far[:3]),
+                     "material": dict(sph["material"], density=far[3])})
     if ball:
         objs.append({"primitive": {"type": "ellipsoid", "radii": [ball] * 3},
                      "matrix_world": translate(_SIDE_BALL["centre"]), "material": flat([1, 1, 1])})
@@ -425,7 +430,7 @@ def _side_lit_sphere_truth(sigma, light="sun", ball=None, amb=_SIDE["amb"]):
 
 @functools.lru_cache(maxsize=None)
 def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"], textured=False,
-                                 h=0.002, edge=_SIDE["edge"]):
+                                 h=0.002, edge=_SIDE["edge"], far=None):
     """(radiance, opacity) per pixel of _side_lit_sphere by the brute force of
     _side_lit_sphere_truth (opacity 1 - exp(-tau) along the camera ray: its optical depth by the
     same steps, to 14 at most); textured: the density times the texture (sampled as the
@@ -489,6 +494,19 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
             q = p[:, None, :] + ss[None, :, None] * toward[:, None, :]
             tau_light = (sig(q) * (ss[None, :] < t_exit[:, None])).sum(axis=1) * h
         T = np.exp(-tau_light)
+        if far:
+            # a soft sphere wholly toward the sun: its optical depth along the shadow ray in
+            # closed form, from the ray's distance b to its centre (the density sigma inside
+            # r^2 <= 1 - edge, ramping to 0 at r = 1: the chord's integral of
+            # clip((1 - b^2 - s^2) / edge, 0, 1) ds)
+            c = np.asarray(far[:3], dtype=float) - p
+            along = c @ toward[0] if light == "sun" else np.einsum("ij,ij->i", c, toward)
+            assert np.all(along > 2.0)
+            b2 = np.einsum("ij,ij->i", c, c) - along ** 2
+            r1 = np.sqrt(np.maximum(1.0 - b2, 0.0))
+            r0 = np.sqrt(np.maximum(1.0 - edge - b2, 0.0))
+            chord = 2.0 * (r0 + (r1 * r1 * (r1 - r0) - (r1 ** 3 - r0 ** 3) / 3.0) / edge)
+            T *= np.exp(-far[3] * chord)
         if ball:
             bc = np.array(_SIDE_BALL["centre"])
             t_in, t_out = _sphere_chord((p - bc) / ball, toward)     # in the ball's units
@@ -501,14 +519,16 @@ def _side_lit_sphere_truth_alpha(sigma, light="sun", ball=None, amb=_SIDE["amb"]
 
 
 def _side_lit_error(sigma, tol, light, ball=None, skip=None, textured=False, h=0.002,
-                    edge=_SIDE["edge"]):
+                    edge=_SIDE["edge"], far=None, exact_rays=True):
     """The render's RGB error (RMSE over the mean, the pixels of mask skip left out) against
-    _side_lit_sphere_truth (textured: of the textured sphere, edge: of that edge; the truth in
-    steps of h)."""
-    res = render_scene(_side_lit_sphere(sigma, tol, light, ball, textured=textured, edge=edge))
-    assert res.stats["exact_shadow_rays"] > 0
+    _side_lit_sphere_truth (textured: of the textured sphere, edge: of that edge, far: with
+    that second sphere; the truth in steps of h); exact_rays: the render must have taken
+    exact shadow rays."""
+    res = render_scene(_side_lit_sphere(sigma, tol, light, ball, textured=textured, edge=edge,
+                                        far=far))
+    assert res.stats["exact_shadow_rays"] > 0 or not exact_rays
     truth = _side_lit_sphere_truth_alpha(sigma, light, ball, textured=textured, h=h,
-                                         edge=edge)[0]
+                                         edge=edge, far=far)[0]
     got = rgb_of(res)
     assert truth.max() > 0.1 and (truth > 0).sum() > 300
     keep = np.ones(len(truth), dtype=bool) if skip is None else ~skip
@@ -531,6 +551,28 @@ def test_dense_side_lit_sphere_within_the_tolerance(sigma, tol):
     finer tolerance had turned the exact rays off (a medium now counts as dense at the grid's
     coarsest spacing)."""
     assert _side_lit_error(sigma, tol, "sun") <= tol
+
+
+# a second sphere 150 units toward the sun, 0.7 up: its shadow's soft edge across the upper
+# half of the side-lit sphere (out of the camera's view, behind it)
+_FAR = tuple((-150.0 * _SIDE_SUN + np.array([0.0, 0.0, 0.7])).tolist()) + (1.0,)
+
+
+@pytest.mark.parametrize("sigma,tol", [(4.0, 0.01), (20.0, 0.01)])
+def test_a_cloud_far_toward_the_sun_shadows_the_side_lit_sphere(sigma, tol, monkeypatch):
+    """Clouds far apart get light grids of their own (lighting.volume_clusters), each spaced
+    for its box, their optical depths summed at every lookup.  The side-lit sphere half in the
+    shadow of a second one 150 units toward the sun (optical depth 1.7 through its middle):
+    within the tolerance of brute force with that sphere's optical depth in closed form (0.40x,
+    0.47x).  One grid over the box of both (as before) spread its nodes over the air between
+    them: 3.54x and 1.64x the tolerance (asserted: the truth tells them apart; 40 units apart
+    0.74x and 0.68x)."""
+    from fclouds import lighting
+    assert lighting.volume_clusters([([-1.0] * 3, [1.0] * 3),
+                                     (np.array(_FAR[:3]) - 1.0, np.array(_FAR[:3]) + 1.0)])
+    assert _side_lit_error(sigma, tol, "sun", far=_FAR, exact_rays=sigma > 4) <= tol
+    monkeypatch.setattr(lighting, "MAX_CLUSTERS", 1)
+    assert _side_lit_error(sigma, tol, "sun", far=_FAR, exact_rays=sigma > 4) > 1.5 * tol
 
 
 @pytest.mark.parametrize("sigma,tol", [(4.0, 3e-4), (20.0, 3e-4), (200.0, 1e-3), (200.0, 3e-4)])

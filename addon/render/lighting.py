@@ -801,6 +801,17 @@ class DirectionalGrid(_Grid):
         dg = transform(np.asarray(dirs, dtype=np.float64), M.T).astype(np.float32)
         return og, dg
 
+    def lookup_rays(self, cache, origins, dirs, r, t, spread=False):
+        """tau (float32) at origins[r] + t dirs[r], from grid coordinates stepped along the
+        rays (their frame kept in cache, a dict for one batch of rays); with spread, also the
+        lookups' spread (_Grid._lookup)."""
+        fk = ("frame", id(self))
+        if fk not in cache:
+            cache[fk] = self.ray_frame(origins, dirs)
+        og, dg = cache[fk]
+        f = np.take(og, r, axis=0) + t.astype(np.float32)[:, None] * np.take(dg, r, axis=0)
+        return self._lookup(f[:, 0], f[:, 1], f[:, 2], spread=spread)
+
     def optical_depth(self, points, spread=False):
         """tau at points; with spread, also the lookups' spread (_Grid._lookup)."""
         # grid coordinates in one float64 product (exact far from the origin), then float32
@@ -948,6 +959,100 @@ class _PointShadow:
         return (out, spr) if spread else out
 
 
+#: volumes' boxes share a light grid when they overlap, or come within 5 % of their diagonals
+#: of each other, or lie within CLUSTER_GAP of their larger diagonal of each other and the
+#: merged box's grid is no coarser than 1.1 x the coarser of theirs or of its own spacing
+#: without a node budget (a row of clouds each near the next does not end in one grid whose
+#: budget spreads its nodes over the whole row).  Clouds further apart get a grid each,
+#: as fine as each would have alone: one grid over the box of them all spread its nodes over
+#: the air between them (two target clouds 200 units apart erred 2.84 % at tolerance 0.02
+#: where one alone errs 0.1 %, 2000 apart 16 %; 20 apart, 4.1 M nodes instead of 2 x 0.15 M)
+CLUSTER_GAP = 2.0
+MAX_CLUSTERS = 8            # at most this many grids a light (each lookup reads every one)
+
+
+def volume_clusters(boxes, quality=None):
+    """Disjoint boxes [(lo, hi)] covering the given boxes (world, finite) for the light grids
+    (quality: grid_spacing's), merged as CLUSTER_GAP says, the nearest pair first, then the
+    nearest pairs whatever their spacing until at most MAX_CLUSTERS; None when one is left."""
+    free = dict(quality or {}, light_grid_nodes=float("inf"))
+
+    def spacing(lo, hi, q=quality):
+        return grid_spacing((lo, hi), q)[0]
+
+    cl = []
+    for lo, hi in boxes:
+        lo, hi = np.asarray(lo, dtype=np.float64), np.asarray(hi, dtype=np.float64)
+        cl.append((lo, hi, spacing(lo, hi)))
+    if len(cl) < 2:
+        return None
+    while len(cl) > 1:
+        best = None
+        for i in range(len(cl)):
+            for j in range(i + 1, len(cl)):
+                (la, ha, sa), (lb, hb, sb) = cl[i], cl[j]
+                gap = float(np.max(np.maximum(np.maximum(la - hb, lb - ha), 0.0)))
+                da, db = float(np.linalg.norm(ha - la)), float(np.linalg.norm(hb - lb))
+                rel = gap / max(da, db, 1e-300)
+                if best is None or rel < best[0]:
+                    best = (rel, i, j, gap <= 0.05 * (da + db))
+        rel, i, j, near = best
+        (la, ha, sa), (lb, hb, sb) = cl[i], cl[j]
+        lo, hi = np.minimum(la, lb), np.maximum(ha, hb)
+        su = spacing(lo, hi)
+        if not near and len(cl) <= MAX_CLUSTERS and (
+                rel > CLUSTER_GAP or su > 1.1 * max(sa, sb, spacing(lo, hi, free))):
+            break
+        cl = [c for k, c in enumerate(cl) if k not in (i, j)] + [(lo, hi, su)]
+    return [(lo, hi) for lo, hi, _ in cl] if len(cl) > 1 else None
+
+
+def _nodes(g):
+    """Nodes of a grid, a _GridSum or a _PointShadow."""
+    return g.nodes if hasattr(g, "nodes") else int(np.prod(g.shape))
+
+
+class _GridSum:
+    """One light's optical depth from the grids of disjoint boxes (volume_clusters), summed:
+    each holds the medium inside its own box, and a lookup outside a grid reads what its box
+    casts there (its empty border columns beside it, nothing before it along the light, the
+    whole column's depth behind it: the lookups clamp).  The spread of a sum's lookup is the
+    largest of its grids'."""
+
+    def __init__(self, grids):
+        self.members = list(grids)
+        self.w = getattr(self.members[0], "w", None)       # a sun's direction (all the same)
+
+    @property
+    def all_grids(self):
+        return [g for m in self.members for g in getattr(m, "all_grids", [m])]
+
+    @property
+    def evaluated(self):
+        return sum(m.evaluated for m in self.members)
+
+    @property
+    def nodes(self):
+        return sum(int(np.prod(g.shape)) for g in self.all_grids)
+
+    @staticmethod
+    def _sum(parts, spread):
+        if not spread:
+            return sum(parts[1:], parts[0])
+        tau, spr = parts[0]
+        for t, sp in parts[1:]:
+            tau = tau + t
+            spr = np.maximum(spr, sp)
+        return tau, spr
+
+    def optical_depth(self, points, spread=False):
+        return self._sum([m.optical_depth(points, spread=spread) for m in self.members], spread)
+
+    def lookup_rays(self, cache, origins, dirs, r, t, spread=False):
+        return self._sum([m.lookup_rays(cache, origins, dirs, r, t, spread=spread)
+                          for m in self.members], spread)
+
+
 class LightRig:
     """All lights of a scene with their precomputed transmittance.
 
@@ -971,7 +1076,7 @@ class LightRig:
     exact = None
 
     def __init__(self, lights, density, bounds_world, quality=None, opaque=None, cancel=None,
-                 span=None, occluder=None, share=None):
+                 span=None, occluder=None, share=None, clusters=None):
         import time
         t0 = time.perf_counter()
         q = dict(quality or {})
@@ -996,9 +1101,18 @@ class LightRig:
             lo, hi = (np.asarray(x, dtype=np.float64) for x in bounds_world)
             self.bounds = (lo, hi)
             self.h_across, self.h_along = grid_spacing(self.bounds, q)
+            # volumes far apart (volume_clusters): each light's grids one per cluster's box,
+            # spaced for that box, the node budget shared; the rig's spacing is the coarsest
+            self.clusters = None
+            if clusters is not None and len(clusters) > 1:
+                cq = dict(q, light_grid_nodes=self.max_nodes / len(clusters))
+                self.clusters = [(b, *grid_spacing(b, cq)) for b in clusters]
+                self.h_across = max(c[1] for c in self.clusters)
+                self.h_along = max(c[2] for c in self.clusters)
         else:
             self.bounds = None
             self.h_across = self.h_along = None
+            self.clusters = None
         self.entries = []          # per light: dict(kind, ...)
         self.ambient = np.zeros(3)
         self.ambient_occluded = np.zeros(3)
@@ -1033,10 +1147,11 @@ class LightRig:
                     for r, phi, wgt in rule:
                         dd = d * math.cos(r) + math.sin(r) * (math.cos(phi) * u + math.sin(phi) * v)
                         # a soft sun's grids share the node budget
-                        g = DirectionalGrid(density, self.bounds, dd, self.h_across, self.h_along, opaque, cancel,
-                                            self.max_nodes / len(rule), self.fine_dtau, **build)
+                        g = self._grids(lambda b, ha, hl, mx, dd=dd: DirectionalGrid(
+                            density, b, dd, ha, hl, opaque, cancel, mx, self.fine_dtau, **build),
+                            self.max_nodes / len(rule))
                         e["grids"].append((wgt, g))
-                        nodes += int(np.prod(g.shape))
+                        nodes += _nodes(g)
                         evaluated += g.evaluated
                 self.entries.append(e)
             elif t == "point":
@@ -1045,18 +1160,19 @@ class LightRig:
                      "I": P / (4.0 * math.pi) * np.asarray(li.get("color", [1, 1, 1]), float),
                      "radius": float(li.get("radius", 0.0)), "shadow": None}
                 if self.has_volume:
-                    e["shadow"] = _PointShadow(density, self.bounds, e["pos"], self.h_across, self.h_along,
-                                               opaque, cancel, self.max_nodes, self.fine_dtau, **build)
+                    e["shadow"] = self._grids(lambda b, ha, hl, mx, pos=e["pos"]: _PointShadow(
+                        density, b, pos, ha, hl, opaque, cancel, mx, self.fine_dtau, **build),
+                        self.max_nodes)
                     nodes += e["shadow"].nodes
                     evaluated += e["shadow"].evaluated
                 self.entries.append(e)
             else:
                 raise ValueError(f"unknown light type {t!r}")
         if np.any(self.ambient_occluded > 0):
-            self._ao_grid = DirectionalGrid(density, self.bounds, (0.0, 0.0, -1.0), self.h_across,
-                                            self.h_along, opaque, cancel, self.max_nodes, self.fine_dtau,
-                                            **build)
-            nodes += int(np.prod(self._ao_grid.shape))
+            self._ao_grid = self._grids(lambda b, ha, hl, mx: DirectionalGrid(
+                density, b, (0.0, 0.0, -1.0), ha, hl, opaque, cancel, mx, self.fine_dtau, **build),
+                self.max_nodes)
+            nodes += _nodes(self._ao_grid)
             evaluated += self._ao_grid.evaluated
         eec = q.get("entry_exact_cells")
         if eec is not None:
@@ -1086,11 +1202,19 @@ class LightRig:
         """Every grid the rig looks up: the suns', the point lights', the occluded sky's."""
         for e in self.entries:
             for _, g in e.get("grids", []):
-                yield g
+                yield from getattr(g, "all_grids", [g])
             if e.get("shadow") is not None:
                 yield from e["shadow"].all_grids
         if self._ao_grid is not None:
-            yield self._ao_grid
+            yield from getattr(self._ao_grid, "all_grids", [self._ao_grid])
+
+    def _grids(self, make, max_nodes):
+        """make(bounds, h_across, h_along, max_nodes) over the volumes' box, or one over each
+        cluster's box (their budgets its share of max_nodes), summed (_GridSum)."""
+        if self.clusters is None:
+            return make(self.bounds, self.h_across, self.h_along, max_nodes)
+        return _GridSum([make(b, ha, hl, max_nodes / len(self.clusters))
+                         for b, ha, hl in self.clusters])
 
     def _exact_where_spread(self, tau, spr, points_of, dirs_of, dist_of, cache, grid=None,
                             weight=None):
@@ -1250,15 +1374,10 @@ class LightRig:
                 if e["grids"]:
                     taus = []
                     for w, grid in e["grids"]:
-                        fk = ("frame", id(grid))
-                        if fk not in cache:
-                            cache[fk] = grid.ray_frame(origins, dirs)
-                        og, dg = cache[fk]
-                        f = np.take(og, r, axis=0) + t.astype(np.float32)[:, None] * np.take(dg, r, axis=0)
                         if self.exact is None:
-                            taus.append((w, grid._lookup(f[:, 0], f[:, 1], f[:, 2])))
+                            taus.append((w, grid.lookup_rays(cache, origins, dirs, r, t)))
                             continue
-                        tau, spr = grid._lookup(f[:, 0], f[:, 1], f[:, 2], spread=True)
+                        tau, spr = grid.lookup_rays(cache, origins, dirs, r, t, spread=True)
 
                         def points_of(ex):
                             re = np.take(r, ex)

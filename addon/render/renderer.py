@@ -25,7 +25,7 @@ from .atmosphere import Atmosphere
 from .camera import Camera
 from .errors import RenderCancelled
 from .indexing import ranges
-from .lighting import TAU_CAP
+from .lighting import TAU_CAP, volume_clusters
 from .objects import compile_scene
 from .subdivision import subdivide, tile_owner
 from . import adaptive, brightness, parallel, quadrics as qd, softedge, zscan
@@ -551,8 +551,11 @@ class _Renderer:
                 # the flag cost it 10 % more time for 0.21 %)
                 q["entry_exact_cells"] = ENTRY_EXACT_CELLS
             dens = _VolumeDensity(self.cscene) if self.volumes else None
+            # volumes far apart take light grids of their own (lighting.volume_clusters)
+            clusters = volume_clusters([o.world_box() for o in self.volumes], q) \
+                if self.volumes else None
             # built by _build_rig while run() subdivides
-            self._rig_args = (scene.get("lights", []), dens, box, q)
+            self._rig_args = (scene.get("lights", []), dens, box, q, clusters)
         self.adaptive_steps = True
         # adaptive pixels (adaptive.py): a lattice of pixels first, the rest where it disagrees
         st = self.st
@@ -578,7 +581,7 @@ class _Renderer:
         """The light grids (in a worker thread: cancelled through self._stop; share: a worker
         process's part of their build, LightRig)."""
         from .lighting import LightRig, grid_spacing, marched_optical_depth
-        lights, dens, box, q = self._rig_args
+        lights, dens, box, q, clusters = self._rig_args
         stop = self._stop.is_set
         # opaque objects outside the volumes' box shadow them too: each grid column's light is
         # traced back from the box toward the light (own counters: the grids build beside the
@@ -589,14 +592,17 @@ class _Renderer:
         self.rig = LightRig(lights, dens, box, q,
                             opaque=self.cscene.opaque_world if self.cscene.surfaces else None,
                             cancel=stop, span=_medium_span(self.cscene.objects), occluder=occluder,
-                            share=share)
+                            share=share, clusters=clusters)
         # whether a medium is dense is decided at the grid's coarsest spacing (that of light
         # tolerance 0.25 and above): at its own, a finer tolerance's finer grid would turn the
         # exact rays off where its cells still cannot follow the terminator (the sigma 20
         # side-lit sphere erred 0.55 % at tolerance 0.0015 so, 0.3 % at 0.003)
         h_along = self.rig.h_along
         if self.volumes:
-            h_along = max(h_along, grid_spacing(self.rig.bounds, dict(q, tolerance=1.0))[1])
+            boxes = [c[0] for c in self.rig.clusters] if self.rig.clusters else [self.rig.bounds]
+            coarse = dict(q, tolerance=1.0,
+                          light_grid_nodes=q.get("light_grid_nodes", 6e6) / len(boxes))
+            h_along = max([h_along] + [grid_spacing(b, coarse)[1] for b in boxes])
         # Below FINE_EXACT_TOL any medium's grid is the error's floor: it refines no further
         # (light tolerance 0.01 and 6e6 nodes), and the target cloud rendered at tolerances 1e-3,
         # 3e-4 and 1e-4 erred 0.048, 0.047 and 0.048 % against a reference with exact shadow rays
@@ -692,7 +698,8 @@ class _Renderer:
             # objects are traced exactly, _surface_visibility): a dense volume's shadow's edge
             # takes exact shadow rays too
             self.rig_surfaces = LightRig(lights, dens, box, q, cancel=stop,
-                                         span=_medium_span(self.volumes), share=share)
+                                         span=_medium_span(self.volumes), share=share,
+                                         clusters=clusters)
             if self.rig.exact is not None:
                 self.rig_surfaces.exact = through_volumes
                 self.rig_surfaces.exact_spread = min(self.rig_surfaces.exact_spread,
