@@ -401,6 +401,9 @@ def test_radii_of_one_quadric_within_a_factor_of_1e5(where):
     path = "objects[0].primitive.radii" if where == "primitive" else "objects[0].perturbations[0].radii"
     for radii in ([2, 1.5, 1e-6], [2e8, 1.5, 1.0], [1e-9, 0.5, 0.5]):
         assert_problem(put(radii), path, "at most 100000 times the smallest")
+    # (a texture's stretch and a grid's size are not shapes: any spread)
+    S.validate(with_(lambda d: obj0(d)["material"].update(
+        texture={"type": "noise", "stretch": [1.0, 1.0, 1e-7]})))
     sc = S.validate(put([1.0, 1.0, 1e-5]))
     sc["camera"].update(width=12, height=8)
     img = fclouds.render_scene(sc).rgba

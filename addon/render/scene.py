@@ -272,12 +272,12 @@ class _Checker:
             return _BAD
         return out
 
-    def radii(self, v, path, n):
+    def radii(self, v, path, n, shape=False):
         out = self.vec(v, path, n, f"{n} positive numbers", lambda x: x > 0, absmax=None)
         if out is not _BAD and any(x < MIN_SIZE or x > MAX_SIZE for x in out):
             self.add(path, f"must be {n} numbers in [{_fmt(MIN_SIZE)}, {_fmt(MAX_SIZE)}] (absurd size)")
             return _BAD
-        if out is not _BAD and max(out) > MAX_ASPECT * min(out):
+        if shape and out is not _BAD and max(out) > MAX_ASPECT * min(out):
             # 1 / r^2 spread wider than 1e10 leaves the quadric's shape to round-off (an
             # ellipsoid 1e6 times longer than wide read as unbounded; its image was NaN)
             self.add(path, f"the largest radius may be at most {_fmt(MAX_ASPECT)} times the smallest, "
@@ -522,9 +522,9 @@ def _primitive(c, v, path):
     out = {"type": t}
     bounded = t not in UNBOUNDED_PRIMITIVES
     if t in ("ellipsoid", "hyperboloid") and "radii" in v:
-        out["radii"] = c.radii(v["radii"], _join(path, "radii"), 3)
+        out["radii"] = c.radii(v["radii"], _join(path, "radii"), 3, shape=True)
     elif t in ("cylinder", "cone", "paraboloid") and "radii" in v:
-        out["radii"] = c.radii(v["radii"], _join(path, "radii"), 2)
+        out["radii"] = c.radii(v["radii"], _join(path, "radii"), 2, shape=True)
     if t == "hyperboloid" and "sheets" in v:
         s = v["sheets"]
         if not _is_int(s) or s not in (1, 2):
@@ -565,7 +565,7 @@ def _perturbation(c, v, path):
         if "center" in v:
             out["center"] = c.point(v["center"], _join(path, "center"))
         if "radii" in v:
-            out["radii"] = c.radii(v["radii"], _join(path, "radii"), 3)
+            out["radii"] = c.radii(v["radii"], _join(path, "radii"), 3, shape=True)
         if "center" not in v or "radii" not in v:
             return _BAD, False
     if "amplitude" not in v:
