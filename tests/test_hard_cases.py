@@ -294,6 +294,36 @@ def test_needle_bulge_marched(gdir, tol):
     check_level(scene, -np.expm1(-sigma * chord), tol, gdir, mode="marched")
 
 
+_DISC = {"center": [0.5, 0.0, 0.5], "radii": [1e-4, 0.5, 0.5], "amplitude": 40.0}
+DISC_CAM = persp((0, -8, 1), (0, 0, 0), fov=40, w=40, h=30)
+
+
+@pytest.mark.parametrize("tol", [0.05, 0.01])
+def test_a_bulge_too_thin_to_matter_does_not_set_the_steps(tol):
+    """A dent 2e-4 thin and 1 across (radii 1e-4 x 0.5 x 0.5, amplitude 40) in a soft-edged
+    ellipsoid (2 x 1.5 x 1, sigma 2, edge 0.1) holds an optical depth of 4e-4 across it: the
+    camera steps follow the bulges' size (renderer.object_step), but not one this thin (it
+    took 6.6 M / 14.7 M samples at tolerance 0.05 / 0.01 against 3.2 k / 7.9 k without it;
+    now 5.2 k / 7.9 k, the dent's own refinement where rays cross it).  Truth: brute force
+    (hardcase_truth.march, 4000 steps over the chord) of the ellipsoid without the dent, which
+    moves the image by about its optical depth (5e-5 of the mean at tolerance 1e-3 and steps
+    of 0.002).  The render: within the tolerance of it (0.03x, 0.02x), with at most 2x the
+    samples of the ellipsoid alone."""
+    plain = ellipsoid((2.0, 1.5, 1.0), None, 2.0, edge=0.1)
+    dented = dict(plain, perturbations=[dict(_DISC)])
+    o, d, _ = pixel_rays(DISC_CAM)
+    s0, s1 = ellipsoid_interval(o, d, np.eye(4), (2.0, 1.5, 1.0))
+    m = np.isfinite(s0)
+    truth = np.zeros(len(o))
+    truth[m] = ht.march(make_scene([plain], DISC_CAM)["objects"][0], o[m], d[m], s0[m], s1[m],
+                        4000)
+    assert truth.max() > 0.5
+    alone = render(make_scene([plain], DISC_CAM, render={"tolerance": tol}))
+    res = render(make_scene([dented], DISC_CAM, render={"tolerance": tol}))
+    assert res.stats["samples"] <= 2.0 * alone.stats["samples"], (res.stats["samples"], alone.stats["samples"])
+    assert rel_rmse(res, rgba_from_alpha(truth)) <= tol
+
+
 # =============================================================================================
 # near plane, behind the camera, camera inside, camera on F = 0
 # =============================================================================================
@@ -665,6 +695,32 @@ def grid_truth(gdir, pattern, mode_, sigma=2.5):
         return truth
     k = 1.0 if (pattern == "ones") == (mode_ == "proportional") else 0.0
     return -np.expm1(-sigma * k * np.where(m, s1 - s0, 0.0))
+
+
+@pytest.mark.parametrize("kind", ["checker", "noise"])
+@pytest.mark.parametrize("mode_", ["proportional", "inverse"])
+def test_a_texture_finer_than_the_steps_is_its_mean(gdir, kind, mode_):
+    """A repeating texture whose period is far below the steps (the checkerboard grid 1e-7
+    across, a noise of frequency 1e8): every step spans many periods, so the rays integrate
+    its mean (renderer._average_fine_texture; a noise frequency of 2.2e8 had set steps of
+    1e-10 and a 12 x 7 image did not finish in 30 s).  Truth: analytic chord times sigma times
+    the texture grid's mean (0.5 for the checkerboard), alpha within 1e-4."""
+    from fclouds.textures import make_texture
+    if kind == "checker":
+        tex = {"type": "grid", "file": "checker.npy", "size": [1e-7] * 3}
+        mean = float(np.load(gdir / "checker.npy").mean())
+    else:
+        tex = {"type": "noise", "seed": 5, "frequency": 1e8, "octaves": 3}
+        mean = float(np.mean(make_texture(dict(tex, resolution=64)).grid, dtype=np.float64))
+    obj = ellipsoid((1, 1, 1), GRID_M, 2.5, texture=tex, texture_mode=mode_)
+    res = render(make_scene([obj], GRID_CAM, base_dir=gdir), gdir)
+    k = mean if mode_ == "proportional" else 1.0 - mean
+    assert 0.2 < k < 0.8
+    o, d, _ = pixel_rays(GRID_CAM)
+    s0, s1 = ellipsoid_interval(o, d, GRID_M, (1, 1, 1))
+    truth = -np.expm1(-2.5 * k * np.where(np.isfinite(s0), s1 - s0, 0.0))
+    assert truth.max() > 0.5
+    assert np.abs(alpha_of(res) - truth).max() <= 1e-4
 
 
 def test_grid_texture_all_zero_is_empty(gdir):

@@ -327,13 +327,15 @@ class CompiledObject:
             v[s0:s0 + step] += (q * q * q) @ self.amp
         return v
 
-    def perturbation_size(self, puffs=False):
+    def perturbation_size(self, puffs=False, least=0.0):
         """The typical size of the perturbations' features: the median of _bulge_features'
         sizes (object space; a puff counts by its own radius), or with puffs that of the puffs
-        alone (those being the features of a cloud of puffs); inf without any."""
+        alone (those being the features of a cloud of puffs), of those at least ``least``; inf
+        without any."""
         sizes, puff = self._bulge_features()
         if puffs:
             sizes = sizes[puff]
+        sizes = sizes[sizes >= least]
         return float(np.median(sizes)) if len(sizes) else math.inf
 
     def puff_fraction(self):

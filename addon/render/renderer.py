@@ -163,6 +163,8 @@ class _Settings:
                 self.ambient += np.asarray(light["color"], dtype=np.float64)
             else:
                 self.lit = True
+        for o in cscene.objects:
+            _average_fine_texture(o, self.object_step(o, textured=False))
         self.steps = [self.object_step(o) for o in cscene.objects]
         # lit media: at most this optical depth per step, applied per cell from the extinction
         # the cell can hold (the light's decay across a step is integrated as an exponential at
@@ -188,8 +190,9 @@ class _Settings:
                                     2.0 * math.sqrt(max(self.tol, 0.1) / 0.1))
                          if self.lit else None)
 
-    def object_step(self, obj):
-        """World step along rays for one object, from the tolerance.
+    def object_step(self, obj, textured=True):
+        """World step along rays for one object, from the tolerance (textured False: as if it
+        had no texture).
 
         The step resolves the finest feature the object's density has: its texture grid cells
         (0.18 of a cell at tolerance 1e-3 on a full-contrast checkerboard, the hard-case suite's
@@ -205,7 +208,7 @@ class _Settings:
         extent = float(np.min(ext))
         extent = extent if np.isfinite(extent) and extent > 0 else 1.0
         feat = extent / 32.0
-        if obj.texture is not None:
+        if obj.texture is not None and textured:
             feat = min(feat, 0.18 * obj.texture.cell_size * float(scale.min())
                        * _texture_smoothness(obj.texture))
         if obj.edge > 0 or self.lit:
@@ -218,11 +221,44 @@ class _Settings:
         # 0.25-0.4 at tolerance 3e-3 / 1e-3 / 3e-4: 0.92x / 1.14x / 0.92x its tolerance with
         # steps by the bulges' supports, 0.69x / 0.59x / 0.91x by every bulge's feature size,
         # puff or not, 0.37x / 0.47x / 0.72x by the puffs')
-        feat = min(feat, obj.perturbation_size(_puffy(obj)) * float(scale.min()) / PERT_STEP_DIV)
+        # -- of the features that matter: one thinner than holds an optical depth of the
+        # tolerance (2 w sigma0 times the texture's largest factor, w its half-width) can move
+        # the image by no more than that, and its light less.  One bulge 1e-4 thin, 0.5 x 0.5
+        # across, set a 40 x 30 image's steps to 8e-6: 7.8 M samples instead of 4.6 k, 3 s
+        # instead of 0.05 s
+        thick = obj.sigma0 * _texture_max(obj) * float(scale.max())
+        least = self.tol / (2.0 * thick) if np.isfinite(thick) and thick > 0 else 0.0
+        feat = min(feat, obj.perturbation_size(_puffy(obj), least) * float(scale.min())
+                   / PERT_STEP_DIV)
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
         return max(h, extent * 1e-6)
+
+
+def _average_fine_texture(obj, h):
+    """A repeating texture whose period is under an eighth of the steps the volume takes
+    without it (world h): each step spans eight periods or more, so what a ray integrates is
+    the texture's mean, which the volume takes as a constant factor (of its density, and its
+    albedo ramp's mean weighted by the density) in place of the texture.  A noise frequency of
+    2.2e8 had set steps of 1e-10 world units: a 12 x 7 image did not finish in 30 s."""
+    tex = obj.texture
+    if tex is None or obj.kind != "volume" or tex.wrap != "repeat":
+        return
+    scale = float(np.linalg.svd(obj.M[:3, :3], compute_uv=False).max())
+    with np.errstate(over="ignore", divide="ignore"):
+        period = float(np.max(np.asarray(tex.shape, dtype=np.float64) / np.abs(tex.scale))) * scale
+    if not period <= h / 8.0:
+        return
+    g = np.asarray(tex.grid, dtype=np.float64).ravel()
+    f = 1.0 - g if obj.inverse else g
+    if callable(obj.albedo):
+        w = float(f.sum())
+        obj.albedo = (obj.albedo(g) * f[:, None]).sum(axis=0) / w if w > 0 else \
+            obj.albedo(np.array([g.mean()]))[0]
+    obj.sigma0 *= float(f.mean())
+    obj.texture = None
+    obj.inverse = False
 
 
 def _percentile(a, q):
