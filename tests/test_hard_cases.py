@@ -697,6 +697,21 @@ def grid_truth(gdir, pattern, mode_, sigma=2.5):
     return -np.expm1(-sigma * k * np.where(m, s1 - s0, 0.0))
 
 
+def test_max_step_far_below_the_object_takes_at_most_1e5_steps_across_it(gdir):
+    """render.max_step 1e-9 on a unit sphere (marched: an all-ones grid texture): the steps
+    stop at 1e-5 of its smallest extent (a 12 x 7 image of steps of 1e-6 of it, the floor
+    before, did not finish in 30 s).  Truth: the analytic chord, alpha within 1e-3; the
+    samples at most 1.2e5 a ray (2 / 2e-5 steps across its diameter, and the soft edge's
+    refinement)."""
+    cam = ortho((0.1, -5, 0.05), (0.1, 0, 0.05), 2.4, w=4, h=3)
+    obj = ellipsoid((1, 1, 1), None, 1.5, texture=ONES)
+    res = render(make_scene([obj], cam, base_dir=gdir, render={"max_step": 1e-9}), gdir)
+    chord, _, _ = ellipsoid_chord(cam, np.eye(4), (1, 1, 1))
+    assert chord.max() > 1.5
+    assert np.abs(alpha_of(res) - (-np.expm1(-1.5 * chord))).max() <= 1e-3
+    assert res.stats["samples"] <= 1.2e5 * res.stats["rays"]
+
+
 @pytest.mark.parametrize("kind", ["checker", "noise"])
 @pytest.mark.parametrize("mode_", ["proportional", "inverse"])
 def test_a_texture_finer_than_the_steps_is_its_mean(gdir, kind, mode_):

@@ -188,6 +188,9 @@ def test_camera_type_and_projection_params():
     assert_problem(with_(lambda d: d["camera"].pop("fov_y_deg")), "camera.fov_y_deg", "required")
     assert_problem(with_(lambda d: d["camera"].update(fov_y_deg=180)), "camera.fov_y_deg", "(0, 180)")
     assert_problem(with_(lambda d: d["camera"].update(fov_y_deg=0)), "camera.fov_y_deg", "(0, 180)")
+    # (found by fuzzing: 1e-308 overflowed the pixel size to inf)
+    assert_problem(with_(lambda d: d["camera"].update(fov_y_deg=1e-308)), "camera.fov_y_deg",
+                   "at least 0.001")
     assert_problem(with_(lambda d: d["camera"].update(ortho_height=3)), "camera.ortho_height", "unknown key")
 
     def ortho(d, h):
@@ -715,6 +718,7 @@ def test_render_settings():
     assert_problem(R(transmittance_epsilon=0.6), "render.transmittance_epsilon", "[0, 0.5]")
     assert_problem(R(tolerance=0), "render.tolerance", "[1e-6, 0.5]")
     assert_problem(R(max_step=0), "render.max_step", "> 0")
+    assert_problem(R(max_step=5e-324), "render.max_step", "at least 1e-9")
     assert_problem(R(jitter="yes"), "render.jitter", "expected true or false")
     assert_problem(R(adaptive_pixels=1), "render.adaptive_pixels", "expected true or false")
     assert_problem(R(seed=1.5), "render.seed", "expected an integer")

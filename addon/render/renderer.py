@@ -233,7 +233,9 @@ class _Settings:
         h = feat * math.sqrt(self.tol / 1e-3)
         if self.max_step:
             h = min(h, float(self.max_step))
-        return max(h, extent * 1e-6)
+        # at most 1e5 steps across the object's smallest extent, whatever max_step asks (a
+        # 12 x 7 image of steps of 1e-6 of it did not finish in 30 s)
+        return max(h, extent * 1e-5)
 
 
 def _average_fine_texture(obj, h):

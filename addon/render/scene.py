@@ -36,6 +36,7 @@ VERSION = 1
 MAX_COORD = 1e9          # positions, offsets, matrix entries, bounds
 MIN_SIZE = 1e-9          # radii, sizes
 MAX_SIZE = 1e9
+MIN_FOV = 1e-3           # degrees (a 3.6 arc-second field)
 MAX_ASPECT = 1e5         # largest / smallest radius of one quadric (float precision of its shape)
 MAX_COEFF = 1e12         # general quadric coefficients
 MAX_AMPLITUDE = 1e9
@@ -243,6 +244,13 @@ class _Checker:
             return _BAD
         return x
 
+    def at_least(self, x, least, path):
+        """x (a number from num, or _BAD) unless it is below least, an absurd size."""
+        if x is not _BAD and x < least:
+            self.add(path, f"must be at least {_fmt(least)} (absurd size), got {_fmt(x)}")
+            return _BAD
+        return x
+
     def vec(self, v, path, n, desc, pred=None, absmax=MAX_COORD):
         """A list of n finite numbers, each satisfying pred; message 'must be <desc>'."""
         if not isinstance(v, (list, tuple)):
@@ -409,7 +417,8 @@ def _camera(c, v, path="camera"):
     out = {"type": ctype}
     ok = ctype is not _BAD
     if ctype == "perspective" and "fov_y_deg" in v:
-        out["fov_y_deg"] = c.num(v["fov_y_deg"], _join(path, "fov_y_deg"), 0.0, 180.0, True, True)
+        out["fov_y_deg"] = c.at_least(c.num(v["fov_y_deg"], _join(path, "fov_y_deg"), 0.0, 180.0,
+                                            True, True), MIN_FOV, _join(path, "fov_y_deg"))
     if ctype == "orthographic" and "ortho_height" in v:
         out["ortho_height"] = c.num(v["ortho_height"], _join(path, "ortho_height"), 0.0, lo_open=True, absurd=MAX_SIZE)
     for key in ("width", "height"):
@@ -861,7 +870,8 @@ def _render(c, v, path="render"):
         "transmittance_epsilon": c.num(g("transmittance_epsilon", 1e-3), p("transmittance_epsilon"), 0.0, 0.5),
         "tolerance": c.num(g("tolerance", 1e-3), p("tolerance"), 1e-6, 0.5),
         "max_step": None if g("max_step", None) is None
-        else c.num(v["max_step"], p("max_step"), 0.0, lo_open=True, absurd=MAX_DIST),
+        else c.at_least(c.num(v["max_step"], p("max_step"), 0.0, lo_open=True, absurd=MAX_DIST),
+                        MIN_SIZE, p("max_step")),
         "jitter": c.boolean(g("jitter", True), p("jitter")),
         "adaptive_pixels": c.boolean(g("adaptive_pixels", True), p("adaptive_pixels")),
         "seed": c.num(g("seed", 0), p("seed"), 0, integer=True, absurd=MAX_SEED),
