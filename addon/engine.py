@@ -231,7 +231,13 @@ class FunctionalCloudsRenderEngine(bpy.types.RenderEngine):
         self._vp_dirty = True
 
     def __del__(self):
-        vp = getattr(self, "_vp", None)
+        # Blender may free the engine's RNA before Python collects it: reading an attribute
+        # then raises ReferenceError ("Exception ignored in __del__" with a traceback on the
+        # console, seen in renders after property edits)
+        try:
+            vp = self._vp
+        except (AttributeError, ReferenceError):
+            return
         if vp is not None:
             vp.stop(timeout=0.5)
 

@@ -53,6 +53,13 @@ def test_cancel(render_result):
     assert render_result["cancel_seconds"] < 1.0
 
 
+def test_an_engine_freed_by_blender_is_collected_quietly(render_result):
+    """Found by fuzzing the properties: after edits, Blender sometimes frees an engine's RNA
+    before Python collects the engine, and its __del__ printed a ReferenceError traceback on
+    the console."""
+    assert render_result["del_freed"] == "quiet"
+
+
 def test_export_import_export_identical(render_result):
     r = render_result
     assert r["d1_quadric_perts"] >= 1          # a rotated perturbation exports as a quadric

@@ -162,6 +162,18 @@ except Exception as e:  # noqa: BLE001
     out["cancel"] = type(e).__name__
 out["cancel_seconds"] = time.perf_counter() - t0
 
+# ---- an engine whose RNA Blender freed before Python collected it ------------------------
+class _Freed:
+    def __getattr__(self, name):
+        raise ReferenceError("StructRNA of type FunctionalCloudsRenderEngine has been removed")
+
+
+try:
+    eng.FunctionalCloudsRenderEngine.__del__(_Freed())
+    out["del_freed"] = "quiet"
+except Exception as e:  # noqa: BLE001
+    out["del_freed"] = type(e).__name__
+
 # ---- export -> import -> export ------------------------------------------------------------
 # include a rotated perturbation, a surface material object and a noise texture
 kid = [k for k in cloud.children if k.fclouds.is_perturbation][0]
