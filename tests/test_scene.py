@@ -404,6 +404,11 @@ def test_radii_of_one_quadric_within_a_factor_of_1e5(where):
     path = "objects[0].primitive.radii" if where == "primitive" else "objects[0].perturbations[0].radii"
     for radii in ([2, 1.5, 1e-6], [2e8, 1.5, 1.0], [1e-9, 0.5, 0.5]):
         assert_problem(put(radii), path, "at most 100000 times the smallest")
+    # the same for an object's matrix: a shear of 1e6 (found by fuzzing: a 6-pixel render took
+    # 2 minutes, its steps sized for the thin direction along a million units of the long one)
+    sheared = [[0.8, 0.0, 0.0, 0.0], [0.0, 0.8, -1e6, 0.0], [0.0, 0.0, 0.8, 0.0], [0, 0, 0, 1]]
+    assert_problem(with_(lambda d: obj0(d).update(matrix_world=sheared)),
+                   "objects[0].matrix_world", "at most 100000 times another's")
     # (a texture's stretch and a grid's size are not shapes: any spread)
     S.validate(with_(lambda d: obj0(d)["material"].update(
         texture={"type": "noise", "stretch": [1.0, 1.0, 1e-7]})))

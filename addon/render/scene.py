@@ -355,6 +355,14 @@ class _Checker:
         if np.any(norms == 0) or abs(np.linalg.det(a)) / float(np.prod(norms)) < 1e-9:
             self.add(path, "must be invertible (its upper 3x3 part is singular)")
             return _BAD
+        sv = np.linalg.svd(a, compute_uv=False)
+        if sv[0] > MAX_ASPECT * sv[-1]:
+            # (found by fuzzing: a shear of 1e6 made a 6-pixel render take 2 minutes, its steps
+            # sized for the thin direction along a million units of the long one)
+            self.add(path, f"its scale along one direction may be at most {_fmt(MAX_ASPECT)} times "
+                           f"another's, got {_fmt(float(sv[0]))} and {_fmt(float(sv[-1]))} "
+                           "(its upper 3x3 part's largest and smallest singular values)")
+            return _BAD
         return m
 
     def get(self, d, key, default):
