@@ -233,8 +233,10 @@ def wind_displacement(fc, Mw, time):
         return None
 
 
-def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=None, time=None):
-    """Scene-format object of one evaluated cloud object (or an original one).
+def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=None, time=None,
+               names=None):
+    """Scene-format object of one evaluated cloud object (or an original one); ``names`` (a
+    list, optional) receives the Blender names of its perturbations in their order.
 
     ``time`` (seconds) applies the cloud's wind: the texture moves by wind·time through the
     cloud (noise offset −= displacement, in object space) and the perturbations drift by
@@ -269,6 +271,8 @@ def cloud_dict(ob_eval, problems, base_dir=None, depsgraph=None, matrix_world=No
         p = perturbation_dict(child_eval, ob_eval, problems, drift)
         if p is not None:
             perts.append(p)
+            if names is not None:
+                names.append(child.name)
     d["perturbations"] = perts
     if fc.use_bounds:
         lo, hi = _vec(fc.bounds_min), _vec(fc.bounds_max)
@@ -436,25 +440,36 @@ def render_dict(scene):
 
 # --------------------------------------------------------------------------------------------
 
-def _translate(path, data):
-    """'objects[2].primitive.radii' -> "Cloud 'Name': primitive.radii"."""
+def _translate(path, data, perturbations=None):
+    """'objects[2].primitive.radii' -> "Cloud 'Name': primitive.radii";
+    'objects[2].perturbations[1].radii' -> "Cloud 'Name': perturbation 'Empty': radii" when
+    perturbations ({cloud name: [perturbation names]}) names it."""
     if path.startswith("objects["):
         try:
             i = int(path[len("objects["):path.index("]")])
             rest = path[path.index("]") + 1:].lstrip(".")
-            return f"Cloud '{data['objects'][i].get('name', i)}': {rest}"
+            name = data["objects"][i].get("name", i)
+            kids = (perturbations or {}).get(name)
+            if kids and rest.startswith("perturbations["):
+                j = int(rest[len("perturbations["):rest.index("]")])
+                if 0 <= j < len(kids):
+                    sub = rest[rest.index("]") + 1:].lstrip(".")
+                    return f"Cloud '{name}': perturbation '{kids[j]}'" + (f": {sub}" if sub else "")
+            return f"Cloud '{name}': {rest}"
         except (ValueError, IndexError, KeyError):
             pass
     return path
 
 
-def validate_with_renderer(data, base_dir=None):
-    """Problems the renderer's scene validator finds, translated to object names."""
+def validate_with_renderer(data, base_dir=None, perturbations=None):
+    """Problems the renderer's scene validator finds, translated to object names (and the
+    perturbations' names, {cloud name: [names in order]}, where given)."""
     try:
         from ..render import scene as fc_scene
     except ImportError:
         return []
-    return [f"{_translate(p, data)}: {m}" for p, m in fc_scene.problems(data, base_dir=base_dir)]
+    return [f"{_translate(p, data, perturbations)}: {m}"
+            for p, m in fc_scene.problems(data, base_dir=base_dir)]
 
 
 def export_scene(depsgraph, base_dir=None, size=None, check=True, camera=None):
@@ -472,9 +487,11 @@ def export_scene(depsgraph, base_dir=None, size=None, check=True, camera=None):
     data = {"format": FORMAT, "version": VERSION, "camera": camera}
     t = scene_time(scene)
     objects = []
+    pnames = {}
     for ob in depsgraph.objects:
         if is_cloud(ob):
-            objects.append(cloud_dict(ob, problems, base_dir, depsgraph, time=t))
+            names = pnames.setdefault(ob.name, [])
+            objects.append(cloud_dict(ob, problems, base_dir, depsgraph, time=t, names=names))
     objects.sort(key=lambda o: o["name"])
     data["objects"] = objects
     bg = world_color(scene.world)
@@ -486,7 +503,7 @@ def export_scene(depsgraph, base_dir=None, size=None, check=True, camera=None):
     if problems:
         raise SyncError(problems)
     if check:
-        more = validate_with_renderer(data, base_dir)
+        more = validate_with_renderer(data, base_dir, pnames)
         if more:
             raise SyncError(more)
     return data

@@ -65,6 +65,8 @@ def test_bad_values_clear_reports(ops_result):
     assert r["nan_value"] == "nan"
     assert len(r["nan"]) == 1 and "NanBump" in r["nan"][0] and "BadCloud" in r["nan"][0]
     assert "perturbation_amplitude" in r["nan"][0]
+    assert len(r["flat"]) == 1 and r["flat"][0].startswith("Cloud 'BadCloud': perturbation 'FlatBump'")
+    assert "at most 100000 times" in r["flat"][0]
     assert "BadCloud" in r["render_bad"] and "radii[1]" in r["render_bad"]
     assert "Traceback" not in r["_stdout"]
     assert not r["bad_png_written"]

@@ -201,6 +201,19 @@ try:
 except ex.SyncError as e:
     out["nan"] = e.problems
 kid.fclouds.perturbation_amplitude = -1.0
+# a perturbation squashed flat (radii further apart than the renderer accepts): the renderer's
+# validator refuses it, the message names the empty, not perturbations[j]
+kid.name = "FlatBump"
+old_scale = tuple(kid.scale)
+kid.scale = (1e-6, 1.0, 1.0)
+bpy.context.view_layer.update()
+try:
+    ex.export_scene(bpy.context.evaluated_depsgraph_get())
+    out["flat"] = None
+except ex.SyncError as e:
+    out["flat"] = e.problems
+kid.scale = old_scale
+bpy.context.view_layer.update()
 # render with a bad value: an error, not a silent frame
 c.fclouds.radii = (2.0, 0.0, 1.0)
 scene.render.filepath = os.path.join(tmp, "bad.png")
