@@ -221,9 +221,9 @@ class _Settings:
         # 0.25-0.4 at tolerance 3e-3 / 1e-3 / 3e-4: 0.92x / 1.14x / 0.92x its tolerance with
         # steps by the bulges' supports, 0.69x / 0.59x / 0.91x by every bulge's feature size,
         # puff or not, 0.37x / 0.47x / 0.72x by the puffs')
-        # -- of the features that matter: one thinner than holds an optical depth of the
-        # tolerance (2 w sigma0 times the texture's largest factor, w its half-width) can move
-        # the image by no more than that, and its light less.  One bulge 1e-4 thin, 0.5 x 0.5
+        # -- of the features that matter: one too thin to hold an optical depth of the
+        # tolerance (2 w sigma0 times the texture's largest factor, w its half-width) moves the
+        # image by less than that, and its light by less still.  One bulge 1e-4 thin, 0.5 x 0.5
         # across, set a 40 x 30 image's steps to 8e-6: 7.8 M samples instead of 4.6 k, 3 s
         # instead of 0.05 s
         thick = obj.sigma0 * _texture_max(obj) * float(scale.max())
