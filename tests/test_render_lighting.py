@@ -575,6 +575,20 @@ def test_a_cloud_far_toward_the_sun_shadows_the_side_lit_sphere(sigma, tol, monk
     assert _side_lit_error(sigma, tol, "sun", far=_FAR, exact_rays=sigma > 4) > 1.5 * tol
 
 
+@pytest.mark.parametrize("distance", [6.0, 150.0])
+def test_a_dense_cloud_shadow_edge_across_the_side_lit_sphere(distance):
+    """A dense sphere (sigma 50) toward the sun, 6 units away (one light grid for both) or 150
+    (a grid each), its shadow's edge across the side-lit sphere of sigma 20: within the
+    tolerance (0.01) of brute force with that sphere's optical depth in closed form.  The
+    camera steps either side of the edge take their light at 16 points across each
+    (renderer._shadow_edges), as at an opaque object's shadow, where the other volume's optical
+    depth toward the light differs by more than ln 2 between two samples: without, 1.37x /
+    1.34x the tolerance (the exact shadow rays at the edge's lookups changed nothing: the
+    midpoint sample stood for a step the edge crosses); now 0.44x / 0.43x."""
+    far = tuple((-distance * _SIDE_SUN + np.array([0.0, 0.0, 0.7])).tolist()) + (50.0,)
+    assert _side_lit_error(20.0, 0.01, "sun", far=far, exact_rays=False) <= 0.01
+
+
 @pytest.mark.parametrize("sigma,tol", [(4.0, 3e-4), (20.0, 3e-4), (200.0, 1e-3), (200.0, 3e-4)])
 def test_a_side_lit_sphere_at_a_fine_tolerance_is_within_it(sigma, tol):
     """Below render tolerance 1e-3 the light grids refine no further (light tolerance 0.01, 6e6

@@ -1766,8 +1766,22 @@ class _Renderer:
                 toward = -away
             else:
                 continue
-            hit = self._occluded(p, toward, dist)          # both samples of each pair at once
-            differ |= hit[:n] != hit[n:]
+            if self.cscene.surfaces:
+                hit = self._occluded(p, toward, dist)      # both samples of each pair at once
+                differ |= hit[:n] != hit[n:]
+            # or another volume's: its optical depth toward the light differs by more than
+            # ln 2 between the two (a dense cloud's shadow on another)
+            others = [o for o in self.volumes if o is not obj and o.texture is None]
+            if others and not differ.all():
+                tw = np.ascontiguousarray(toward)
+                tau = np.zeros(len(p))
+                for o in others:
+                    # (only the shadow rays that meet its box)
+                    t0, t1 = qd.box_span(p, tw, *o.world_box())
+                    r = np.nonzero(t1 > np.maximum(t0, 0.0))[0]
+                    if len(r):
+                        tau[r] += zscan.line_optical_depth(o, p[r], tw[r], dist[r])
+                differ |= np.abs(tau[:n] - tau[n:]) > math.log(2.0)
         ri, ci = ri[differ], ci[differ]
         if len(ri) == 0:
             return
@@ -1961,7 +1975,7 @@ class _Renderer:
                 S[need] = Sn
             if entries is not None:
                 self._entry_light(obj, rows, entries, bnd, sg, tau, span_in, S, ctx, rig)
-            if self.cscene.surfaces and C > 1 and len(lit):
+            if (self.cscene.surfaces or len(self.volumes) > 1) and C > 1 and len(lit):
                 self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig, band)
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):
