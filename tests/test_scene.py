@@ -191,6 +191,12 @@ def test_camera_type_and_projection_params():
     # (found by fuzzing: 1e-308 overflowed the pixel size to inf)
     assert_problem(with_(lambda d: d["camera"].update(fov_y_deg=1e-308)), "camera.fov_y_deg",
                    "at least 0.001")
+    # (and a soft edge of 5e-324: F divided by it was inf, the image NaN; 1e-9 renders)
+    assert_problem(with_(lambda d: obj0(d)["material"].update(edge=5e-324)),
+                   "objects[0].material.edge", "must be 0 (a hard edge) or at least 1e-9")
+    thin = S.validate(with_(lambda d: obj0(d)["material"].update(edge=1e-9)))
+    thin["camera"].update(width=12, height=8)
+    assert np.all(np.isfinite(fclouds.render_scene(thin).rgba))
     assert_problem(with_(lambda d: d["camera"].update(ortho_height=3)), "camera.ortho_height", "unknown key")
 
     def ortho(d, h):

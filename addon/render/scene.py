@@ -36,6 +36,7 @@ VERSION = 1
 MAX_COORD = 1e9          # positions, offsets, matrix entries, bounds
 MIN_SIZE = 1e-9          # radii, sizes
 MAX_SIZE = 1e9
+MIN_EDGE = 1e-9          # a soft edge's width in units of F (below: use 0, a hard edge)
 MIN_FOV = 1e-3           # degrees (a 3.6 arc-second field)
 MAX_ASPECT = 1e5         # largest / smallest radius of one quadric, singular value of a matrix
 MAX_COEFF = 1e12         # general quadric coefficients
@@ -697,6 +698,16 @@ _VOLUME_KEYS = {"type", "density", "edge", "albedo", "emission", "texture", "tex
 _SURFACE_KEYS = {"type", "color", "shading", "ambient", "diffuse", "specular", "shininess"}
 
 
+def _edge(c, v, path):
+    """A soft edge's width: 0 (a hard edge) or at least MIN_EDGE (found by fuzzing: 5e-324
+    divided F into infinities, and the image was NaN)."""
+    x = c.num(v, path, 0.0, absurd=MAX_DIST)
+    if x is not _BAD and 0.0 < x < MIN_EDGE:
+        c.add(path, f"must be 0 (a hard edge) or at least {_fmt(MIN_EDGE)} (absurd size), got {_fmt(x)}")
+        return _BAD
+    return x
+
+
 def _material(c, v, path):
     t = _kind(c, v, path, "a material object", ("volume", "surface"))
     if t is _BAD:
@@ -708,7 +719,7 @@ def _material(c, v, path):
         out = {
             "type": "volume",
             "density": c.num(v["density"], p("density"), 0.0, absurd=MAX_DENSITY) if "density" in v else _BAD,
-            "edge": c.num(g("edge", 0.0), p("edge"), 0.0, absurd=MAX_DIST),
+            "edge": _edge(c, g("edge", 0.0), p("edge")),
             "albedo": c.color_or_ramp(g("albedo", [1.0, 1.0, 1.0]), p("albedo"), unit=True),
             "emission": c.color(g("emission", [0.0, 0.0, 0.0]), p("emission")),
             "texture": _texture(c, g("texture", None), p("texture")),
