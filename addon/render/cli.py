@@ -42,12 +42,9 @@ def _positive_int(text):
     return v
 
 
-def _writable(image_io, out):
-    """SceneError on -o unless out can be written (checked before the render, not after)."""
-    try:
-        image_io.check_writable(out)
-    except OSError as e:
-        raise SceneError("-o", f"cannot write {str(out)!r}: {e.strerror or e}") from None
+def _cannot_write(out, e):
+    """The SceneError of -o out, which OSError e refused."""
+    return SceneError("-o", f"cannot write {str(out)!r}: {e.strerror or e}")
 
 
 def cmd_render(args):
@@ -57,7 +54,10 @@ def cmd_render(args):
     for out in outs:
         if out.suffix.lower() not in (".exr", ".png"):
             raise SceneError("-o", f"output must end in .exr or .png, got {out.name!r}")
-        _writable(image_io, out)
+        try:
+            image_io.check_writable(out)       # before the render, not after it
+        except OSError as e:
+            raise _cannot_write(out, e) from None
     data = sc.read(args.scene)
     if args.width or args.height:
         cam = data.get("camera") if isinstance(data, dict) else None
@@ -88,7 +88,7 @@ def cmd_render(args):
         try:
             image_io.write_image(out, rgba, result.depth)
         except OSError as e:
-            raise SceneError("-o", f"cannot write {str(out)!r}: {e.strerror or e}") from None
+            raise _cannot_write(out, e) from None
     if args.stats:
         s = result.stats
         print(f"{', '.join(map(str, outs))}: {scene['camera']['width']}x{scene['camera']['height']} "

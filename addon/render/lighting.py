@@ -181,6 +181,15 @@ class _Grid:
         return self._quads
 
     fine = None
+
+    @property
+    def all_grids(self):
+        """The grids a lookup of this one reads: itself (_GridGroup: its members)."""
+        return [self]
+
+    @property
+    def nodes(self):
+        return int(np.prod(self.shape))
     #: (cells) lookups whose four columns' entry tables enter further apart than this along the
     #: light are flagged untrusted (spread 1: the exact shadow rays take them); None: never.
     #: LightRig sets it for media with a hard edge (quality "entry_exact_cells")
@@ -890,7 +899,20 @@ class PerspectiveGrid(_Grid):
         return out
 
 
-class _PointShadow:
+class _GridGroup:
+    """Grids looked up as one (a point light's cube map, the clusters' grids of a light):
+    their count of nodes and of density evaluations from ``all_grids``."""
+
+    @property
+    def evaluated(self):
+        return sum(g.evaluated for g in self.all_grids)
+
+    @property
+    def nodes(self):
+        return sum(g.nodes for g in self.all_grids)
+
+
+class _PointShadow(_GridGroup):
     """Point-light optical depth: one frustum, or a cube map of six when the light is near/inside."""
 
     def __init__(self, density, bounds, light, h_across, h_along, opaque=None, cancel=None, max_nodes=6e6,
@@ -931,14 +953,6 @@ class _PointShadow:
     def all_grids(self):
         """Its frustum grid, or the cube map's face grids."""
         return self.grids if self.faces is None else [f[2] for f in self.faces]
-
-    @property
-    def evaluated(self):
-        return sum(g.evaluated for g in self.all_grids)
-
-    @property
-    def nodes(self):
-        return sum(int(np.prod(g.shape)) for g in self.all_grids)
 
     def optical_depth(self, points, spread=False):
         """tau at points; with spread, (tau, spread) as PerspectiveGrid.optical_depth."""
@@ -1007,12 +1021,7 @@ def volume_clusters(boxes, quality=None):
     return [(lo, hi) for lo, hi, _ in cl] if len(cl) > 1 else None
 
 
-def _nodes(g):
-    """Nodes of a grid, a _GridSum or a _PointShadow."""
-    return g.nodes if hasattr(g, "nodes") else int(np.prod(g.shape))
-
-
-class _GridSum:
+class _GridSum(_GridGroup):
     """One light's optical depth from the grids of disjoint boxes (volume_clusters), summed:
     each holds the medium inside its own box, and a lookup outside a grid reads what its box
     casts there (its empty border columns beside it, nothing before it along the light, the
@@ -1025,15 +1034,7 @@ class _GridSum:
 
     @property
     def all_grids(self):
-        return [g for m in self.members for g in getattr(m, "all_grids", [m])]
-
-    @property
-    def evaluated(self):
-        return sum(m.evaluated for m in self.members)
-
-    @property
-    def nodes(self):
-        return sum(int(np.prod(g.shape)) for g in self.all_grids)
+        return [g for m in self.members for g in m.all_grids]
 
     @staticmethod
     def _sum(parts, spread):
@@ -1100,15 +1101,14 @@ class LightRig:
         if self.has_volume:
             lo, hi = (np.asarray(x, dtype=np.float64) for x in bounds_world)
             self.bounds = (lo, hi)
-            self.h_across, self.h_along = grid_spacing(self.bounds, q)
             # volumes far apart (volume_clusters): each light's grids one per cluster's box,
             # spaced for that box, the node budget shared; the rig's spacing is the coarsest
-            self.clusters = None
-            if clusters is not None and len(clusters) > 1:
-                cq = dict(q, light_grid_nodes=self.max_nodes / len(clusters))
-                self.clusters = [(b, *grid_spacing(b, cq)) for b in clusters]
-                self.h_across = max(c[1] for c in self.clusters)
-                self.h_along = max(c[2] for c in self.clusters)
+            self._boxes = list(clusters) if clusters is not None and len(clusters) > 1 \
+                else [self.bounds]
+            sp = self.spacings(q)
+            self.clusters = sp if len(sp) > 1 else None
+            self.h_across = max(c[1] for c in sp)
+            self.h_along = max(c[2] for c in sp)
         else:
             self.bounds = None
             self.h_across = self.h_along = None
@@ -1151,7 +1151,7 @@ class LightRig:
                             density, b, dd, ha, hl, opaque, cancel, mx, self.fine_dtau, **build),
                             self.max_nodes / len(rule))
                         e["grids"].append((wgt, g))
-                        nodes += _nodes(g)
+                        nodes += g.nodes
                         evaluated += g.evaluated
                 self.entries.append(e)
             elif t == "point":
@@ -1172,7 +1172,7 @@ class LightRig:
             self._ao_grid = self._grids(lambda b, ha, hl, mx: DirectionalGrid(
                 density, b, (0.0, 0.0, -1.0), ha, hl, opaque, cancel, mx, self.fine_dtau, **build),
                 self.max_nodes)
-            nodes += _nodes(self._ao_grid)
+            nodes += self._ao_grid.nodes
             evaluated += self._ao_grid.evaluated
         eec = q.get("entry_exact_cells")
         if eec is not None:
@@ -1202,11 +1202,18 @@ class LightRig:
         """Every grid the rig looks up: the suns', the point lights', the occluded sky's."""
         for e in self.entries:
             for _, g in e.get("grids", []):
-                yield from getattr(g, "all_grids", [g])
+                yield from g.all_grids
             if e.get("shadow") is not None:
                 yield from e["shadow"].all_grids
         if self._ao_grid is not None:
-            yield from getattr(self._ao_grid, "all_grids", [self._ao_grid])
+            yield from self._ao_grid.all_grids
+
+    def spacings(self, quality):
+        """(box, h_across, h_along) of each box the grids span (the volumes', or each
+        cluster's) at the given quality (grid_spacing's), the node budget shared among them."""
+        q = dict(quality, light_grid_nodes=float(quality.get("light_grid_nodes", 6e6))
+                 / len(self._boxes))
+        return [(b, *grid_spacing(b, q)) for b in self._boxes]
 
     def _grids(self, make, max_nodes):
         """make(bounds, h_across, h_along, max_nodes) over the volumes' box, or one over each

@@ -558,6 +558,9 @@ class _Renderer:
                                  f"got {occ.shape}")
             self.occluder = np.where(np.isfinite(occ) & (occ > 0), occ, np.inf).ravel()
         self.volumes = [o for o in self.cscene.objects if o.kind == "volume"]
+        # the volumes whose shadows' edges _shadow_edges looks for inside the others (an
+        # untextured one's optical depth along a line is integrated, not marched)
+        self.edge_casters = [o for o in self.volumes if o.texture is None]
         self.hard_edged = any(o.edge == 0 and o.sigma0 > 0 for o in self.volumes)
         self.rig = None
         self._rig_args = None
@@ -618,7 +621,7 @@ class _Renderer:
     def _build_rig(self, share=None):
         """The light grids (in a worker thread: cancelled through self._stop; share: a worker
         process's part of their build, LightRig)."""
-        from .lighting import LightRig, grid_spacing, marched_optical_depth
+        from .lighting import LightRig, marched_optical_depth
         lights, dens, box, q, clusters = self._rig_args
         stop = self._stop.is_set
         # opaque objects outside the volumes' box shadow them too: each grid column's light is
@@ -637,10 +640,7 @@ class _Renderer:
         # side-lit sphere erred 0.55 % at tolerance 0.0015 so, 0.3 % at 0.003)
         h_along = self.rig.h_along
         if self.volumes:
-            boxes = [c[0] for c in self.rig.clusters] if self.rig.clusters else [self.rig.bounds]
-            coarse = dict(q, tolerance=1.0,
-                          light_grid_nodes=q.get("light_grid_nodes", 6e6) / len(boxes))
-            h_along = max([h_along] + [grid_spacing(b, coarse)[1] for b in boxes])
+            h_along = max([h_along] + [s[2] for s in self.rig.spacings(dict(q, tolerance=1.0))])
         # Below FINE_EXACT_TOL any medium's grid is the error's floor: it refines no further
         # (light tolerance 0.01 and 6e6 nodes), and the target cloud rendered at tolerances 1e-3,
         # 3e-4 and 1e-4 erred 0.048, 0.047 and 0.048 % against a reference with exact shadow rays
@@ -1737,7 +1737,8 @@ class _Renderer:
         exponential of the decay correction cannot follow a step).  In a dense medium that
         bound lets the light fall by orders of magnitude between samples, so a fall by half
         suffices too.  Pairs that fall so are kept where an opaque object shadows one sample
-        from a light and not the other."""
+        from a light and not the other, or where another untextured volume's optical depth
+        toward the light differs by more than ln 2 between them."""
         m, C = sg.shape
         f32 = np.float32
         q = S.sum(axis=2) - f32(rig.ambient.sum())       # the unoccluded sky does not fall
@@ -1758,6 +1759,7 @@ class _Renderer:
         n = len(ri)
         p = np.concatenate([o + tl[ri, ci, None] * d, o + tl[ri, ci + 1, None] * d])
         differ = np.zeros(n, dtype=bool)
+        others = [o for o in self.edge_casters if o is not obj]
         for e in rig.entries:
             if e["kind"] == "sun":
                 toward, dist = np.broadcast_to(-e["dir"], p.shape), np.full(len(p), np.inf)
@@ -1771,7 +1773,6 @@ class _Renderer:
                 differ |= hit[:n] != hit[n:]
             # or another volume's: its optical depth toward the light differs by more than
             # ln 2 between the two (a dense cloud's shadow on another)
-            others = [o for o in self.volumes if o is not obj and o.texture is None]
             if others and not differ.all():
                 tw = np.ascontiguousarray(toward)
                 tau = np.zeros(len(p))
@@ -1975,7 +1976,8 @@ class _Renderer:
                 S[need] = Sn
             if entries is not None:
                 self._entry_light(obj, rows, entries, bnd, sg, tau, span_in, S, ctx, rig)
-            if (self.cscene.surfaces or len(self.volumes) > 1) and C > 1 and len(lit):
+            if C > 1 and len(lit) and (self.cscene.surfaces or any(
+                    o is not obj for o in self.edge_casters)):
                 self._shadow_edges(obj, rows, tl, bnd, sg, S, ctx, rig, band)
             ji = alb * (sg[..., None] * S)
         elif callable(obj.albedo):

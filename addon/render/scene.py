@@ -245,10 +245,12 @@ class _Checker:
             return _BAD
         return x
 
-    def at_least(self, x, least, path):
-        """x (a number from num, or _BAD) unless it is below least, an absurd size."""
-        if x is not _BAD and x < least:
-            self.add(path, f"must be at least {_fmt(least)} (absurd size), got {_fmt(x)}")
+    def at_least(self, x, least, path, zero=None):
+        """x (a number from num, or _BAD) unless it is below least, an absurd size; zero (what
+        0 means, optional): 0 is allowed too."""
+        if x is not _BAD and x < least and not (zero and x == 0):
+            either = f"0 ({zero}) or " if zero else ""
+            self.add(path, f"must be {either}at least {_fmt(least)} (absurd size), got {_fmt(x)}")
             return _BAD
         return x
 
@@ -698,16 +700,6 @@ _VOLUME_KEYS = {"type", "density", "edge", "albedo", "emission", "texture", "tex
 _SURFACE_KEYS = {"type", "color", "shading", "ambient", "diffuse", "specular", "shininess"}
 
 
-def _edge(c, v, path):
-    """A soft edge's width: 0 (a hard edge) or at least MIN_EDGE (found by fuzzing: 5e-324
-    divided F into infinities, and the image was NaN)."""
-    x = c.num(v, path, 0.0, absurd=MAX_DIST)
-    if x is not _BAD and 0.0 < x < MIN_EDGE:
-        c.add(path, f"must be 0 (a hard edge) or at least {_fmt(MIN_EDGE)} (absurd size), got {_fmt(x)}")
-        return _BAD
-    return x
-
-
 def _material(c, v, path):
     t = _kind(c, v, path, "a material object", ("volume", "surface"))
     if t is _BAD:
@@ -719,7 +711,9 @@ def _material(c, v, path):
         out = {
             "type": "volume",
             "density": c.num(v["density"], p("density"), 0.0, absurd=MAX_DENSITY) if "density" in v else _BAD,
-            "edge": _edge(c, g("edge", 0.0), p("edge")),
+            # (an edge of 5e-324 divided F into infinities: the image was NaN)
+            "edge": c.at_least(c.num(g("edge", 0.0), p("edge"), 0.0, absurd=MAX_DIST), MIN_EDGE,
+                               p("edge"), zero="a hard edge"),
             "albedo": c.color_or_ramp(g("albedo", [1.0, 1.0, 1.0]), p("albedo"), unit=True),
             "emission": c.color(g("emission", [0.0, 0.0, 0.0]), p("emission")),
             "texture": _texture(c, g("texture", None), p("texture")),
